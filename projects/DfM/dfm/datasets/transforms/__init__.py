@@ -1,0 +1,2 @@
+from .augmentation import *  # noqa: F401,F403
+from .loading import *  # noqa: F401,F403
