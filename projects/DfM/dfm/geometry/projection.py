@@ -1,0 +1,392 @@
+"""Pinhole projection and plane-sweep reprojection between frames.
+
+One implementation of pixel -> 3D -> pixel reprojection, shared by the
+temporal cost volume and view synthesis. Pixel, depth and stride conventions
+are those of ``projects/DfM/docs/conventions.md``: ``cam2img`` maps camera
+points to homogeneous pixels ``(u*d, v*d, d, 1)``, pixel centres sit at
+integer coordinates, feature pixel ``j`` of a stride-``s`` map is centred on
+image coordinate ``s * j`` and ``F.grid_sample`` is called with
+``align_corners=True``.
+
+Matrices are composed in float64; ``sweep_grid`` and ``warp_grid`` return
+grids in the dtype of the depths they are given.
+"""
+from typing import Optional, Sequence, Tuple
+
+import torch
+from torch import Tensor
+
+from .rigid import check_rigid
+
+#: Grid value of invalid samples: outside ``[-1, 1]`` by more than a pixel for
+#: any source size >= 2, so ``F.grid_sample`` (zero padding) returns exactly 0.
+INVALID_GRID_VALUE = -2.0
+
+#: Tolerance in normalized units on the image borders. Projections within it
+#: are counted inside and clamped onto the border, so that float64 rounding
+#: cannot drop the last row/column (e.g. for the identity pose).
+_BORDER_TOL = 1e-7
+
+
+def _check_mat4(mat: Tensor, name: str) -> None:
+    if not isinstance(mat, Tensor):
+        raise ValueError(f'{name}: expected a torch.Tensor, got '
+                         f'{type(mat).__name__}')
+    if mat.dim() < 2 or tuple(mat.shape[-2:]) != (4, 4):
+        raise ValueError(f'{name}: expected shape (..., 4, 4), got '
+                         f'{tuple(mat.shape)}')
+    if not torch.isfinite(mat).all():
+        raise ValueError(f'{name}: contains non-finite values')
+
+
+def _check_hw(hw: Sequence[int], name: str, minimum: int) -> Tuple[int, int]:
+    if len(hw) != 2 or any(int(x) != x or x < minimum for x in hw):
+        raise ValueError(f'{name}: expected (height, width) integers >= '
+                         f'{minimum}, got {tuple(hw)}')
+    return int(hw[0]), int(hw[1])
+
+
+def check_cam2img(cam2img: Tensor, name: str = 'cam2img') -> None:
+    """Raise ``ValueError`` unless ``cam2img`` is a (batch of) finite,
+    invertible 4x4 pinhole projection(s) with nonzero focal lengths and last
+    row ``[0, 0, 0, 1]``.
+
+    Args:
+        cam2img: ``(..., 4, 4)`` tensor.
+        name: what the matrix is, used in the error message.
+    """
+    _check_mat4(cam2img, name)
+    mat = cam2img.detach().double()
+    last = mat.new_tensor([0., 0., 0., 1.])
+    if (mat[..., 3, :] - last).abs().max() > 1e-9:
+        raise ValueError(f'{name}: last row must be [0, 0, 0, 1]')
+    if (mat[..., 0, 0] == 0).any() or (mat[..., 1, 1] == 0).any():
+        raise ValueError(f'{name}: zero focal length (cam2img[0, 0] and '
+                         'cam2img[1, 1] must be nonzero)')
+    cond = torch.linalg.cond(mat[..., :3, :3])
+    if not (torch.isfinite(cond).all() and (cond < 1e12).all()):
+        raise ValueError(f'{name}: not invertible (condition number of the '
+                         f'3x3 part {cond.max().item():.3g})')
+
+
+def pixel_transform(cam2img_cur: Tensor,
+                    cam2img_prev: Tensor,
+                    cur2prev: Tensor,
+                    stride: int = 1) -> Tensor:
+    """Matrix mapping homogeneous current feature pixels to homogeneous
+    preceding feature pixels.
+
+    ``cur2prev_img = img2feat @ cam2img_prev @ cur2prev @ inv(cam2img_cur)
+    @ feat2img`` with ``img2feat = diag(1/s, 1/s, 1, 1)``, acting on
+    ``(u*d, v*d, d, 1)`` where ``(u, v)`` are pixel coordinates of a
+    stride-``s`` feature grid and ``d`` the depth (third coordinate of
+    ``cam2img @ X``). Composed in float64 with a linear solve for the inverse.
+
+    The inputs broadcast over leading dimensions, but must have the same
+    number of them: pass ``cam2img_cur[:, None]`` ``(B, 1, 4, 4)`` together
+    with ``cam2img_prev`` / ``cur2prev`` ``(B, N, 4, 4)`` (a ``(B, 4, 4)``
+    would silently pair samples with frames, so it is refused).
+
+    Args:
+        cam2img_cur: ``(..., 4, 4)`` current-frame projection.
+        cam2img_prev: ``(..., 4, 4)`` preceding-frame projection.
+        cur2prev: ``(..., 4, 4)`` rigid transform, current camera ->
+            preceding camera.
+        stride: feature stride ``s`` (1 for image pixels).
+
+    Returns:
+        ``(..., 4, 4)`` float64 tensor.
+    """
+    _check_mat4(cam2img_cur, 'cam2img_cur')
+    _check_mat4(cam2img_prev, 'cam2img_prev')
+    _check_mat4(cur2prev, 'cur2prev')
+    if not cam2img_cur.dim() == cam2img_prev.dim() == cur2prev.dim():
+        raise ValueError(
+            'cam2img_cur, cam2img_prev and cur2prev must have the same number '
+            'of dimensions (add singleton dims explicitly, e.g. '
+            f'cam2img_cur[:, None]); got shapes {tuple(cam2img_cur.shape)}, '
+            f'{tuple(cam2img_prev.shape)}, {tuple(cur2prev.shape)}')
+    try:
+        torch.broadcast_shapes(cam2img_cur.shape, cam2img_prev.shape,
+                               cur2prev.shape)
+    except RuntimeError as err:
+        raise ValueError(
+            'cam2img_cur, cam2img_prev and cur2prev do not broadcast: '
+            f'{tuple(cam2img_cur.shape)}, {tuple(cam2img_prev.shape)}, '
+            f'{tuple(cur2prev.shape)}') from err
+    if int(stride) != stride or stride < 1:
+        raise ValueError(f'stride must be a positive integer, got {stride}')
+    check_cam2img(cam2img_cur, 'cam2img_cur')
+    check_cam2img(cam2img_prev, 'cam2img_prev')
+    check_rigid(cur2prev, 'cur2prev')
+    k_cur = cam2img_cur.double()
+    feat2img = torch.diag(
+        k_cur.new_tensor([float(stride), float(stride), 1., 1.]))
+    img2feat = torch.diag(
+        k_cur.new_tensor([1. / stride, 1. / stride, 1., 1.]))
+    feat2cam = torch.linalg.solve(k_cur, feat2img.expand_as(k_cur))
+    return img2feat @ cam2img_prev.double() @ cur2prev.double() @ feat2cam
+
+
+def pixels_to_grid(uv: Tensor, hw: Sequence[int]) -> Tensor:
+    """Pixel coordinates -> normalized ``F.grid_sample`` coordinates
+    (``align_corners=True``): ``x = 2 u / (W - 1) - 1``.
+
+    Args:
+        uv: ``(..., 2)`` pixel coordinates ``(u, v)``.
+        hw: ``(H, W)`` of the sampled image, both >= 2.
+
+    Returns:
+        ``(..., 2)`` normalized coordinates, dtype of ``uv``.
+    """
+    height, width = _check_hw(hw, 'hw', 2)
+    scale = uv.new_tensor([2. / (width - 1), 2. / (height - 1)])
+    return uv * scale - 1
+
+
+def grid_to_pixels(grid: Tensor, hw: Sequence[int]) -> Tensor:
+    """Inverse of :func:`pixels_to_grid`.
+
+    Args:
+        grid: ``(..., 2)`` normalized coordinates.
+        hw: ``(H, W)`` of the sampled image, both >= 2.
+
+    Returns:
+        ``(..., 2)`` pixel coordinates ``(u, v)``, dtype of ``grid``.
+    """
+    height, width = _check_hw(hw, 'hw', 2)
+    scale = grid.new_tensor([(width - 1) / 2., (height - 1) / 2.])
+    return (grid + 1) * scale
+
+
+def _pixel_rays(mat: Tensor, out_hw: Tuple[int, int],
+                src_hw: Tuple[int, int]) -> Tuple[Tensor, Tensor]:
+    """Per-pixel ray terms of ``norm @ mat`` for the homogeneous pixels
+    ``(u, v, 1)`` of an ``out_hw`` grid, where ``norm`` maps source pixels
+    to normalized grid coordinates.
+
+    Returns ``rays`` ``(..., 3, h, w)`` and ``offset`` ``(..., 3, 1, 1)`` in
+    float64, such that the normalized homogeneous projection of depth ``d``
+    is ``d * rays + offset``.
+    """
+    src_h, src_w = src_hw
+    norm = mat.new_tensor([[2. / (src_w - 1), 0., -1.],
+                           [0., 2. / (src_h - 1), -1.], [0., 0., 1.]])
+    mat3 = norm @ mat[..., :3, :]  # (..., 3, 4)
+    height, width = out_hw
+    vs, us = torch.meshgrid(
+        torch.arange(height, dtype=mat.dtype, device=mat.device),
+        torch.arange(width, dtype=mat.dtype, device=mat.device),
+        indexing='ij')
+    pix = torch.stack([us, vs, torch.ones_like(us)])  # (3, h, w)
+    rays = torch.einsum('...ij,jhw->...ihw', mat3[..., :3], pix)
+    return rays, mat3[..., 3, None, None]
+
+
+def _normalize(x_h: Tensor, y_h: Tensor, z: Tensor, eps: float,
+               valid_uv_max: Optional[Tensor], src_hw: Tuple[int, int],
+               dtype: torch.dtype) -> Tuple[Tensor, Tensor]:
+    """Divide normalized homogeneous projections by their depth ``z``.
+
+    Returns the grid ``(*z.shape, 2)`` (invalid samples set to
+    ``INVALID_GRID_VALUE``) in ``dtype`` and the validity ``z.shape``.
+    """
+    valid = z > eps
+    z_safe = torch.where(valid, z, torch.ones_like(z))
+    x = x_h / z_safe
+    y = y_h / z_safe
+    lim = 1 + _BORDER_TOL
+    if valid_uv_max is None:
+        x_max = y_max = lim
+    else:
+        src_h, src_w = src_hw
+        bound = valid_uv_max.to(z)
+        extra = (1, ) * (z.dim() - bound.dim() + 1)
+        x_max = bound[..., 0] * (2. / (src_w - 1)) - 1 + _BORDER_TOL
+        y_max = bound[..., 1] * (2. / (src_h - 1)) - 1 + _BORDER_TOL
+        x_max = x_max.reshape(x_max.shape + extra)
+        y_max = y_max.reshape(y_max.shape + extra)
+    valid = valid & (x >= -lim) & (x <= x_max) & (y >= -lim) & (y <= y_max)
+    grid = torch.stack([x.clamp(-1, 1), y.clamp(-1, 1)], dim=-1)
+    grid = torch.where(valid[..., None], grid,
+                       grid.new_tensor(INVALID_GRID_VALUE))
+    return grid.to(dtype), valid
+
+
+def _check_reprojection_args(cur2prev_img: Tensor, depths: Tensor,
+                             depth_name: str, out_hw: Sequence[int],
+                             src_hw: Sequence[int], eps: float,
+                             valid_uv_max: Optional[Tensor]):
+    _check_mat4(cur2prev_img, 'cur2prev_img')
+    if not isinstance(depths, Tensor) or not depths.is_floating_point():
+        raise ValueError(f'{depth_name}: expected a floating-point tensor')
+    if not torch.isfinite(depths).all():
+        raise ValueError(f'{depth_name}: contains non-finite values')
+    out_hw = _check_hw(out_hw, 'out_hw', 1)
+    src_hw = _check_hw(src_hw, 'src_hw', 2)
+    if not eps >= 0:
+        raise ValueError(f'eps must be >= 0, got {eps}')
+    if valid_uv_max is not None:
+        lead = cur2prev_img.shape[:-2]
+        if (valid_uv_max.shape[-1:] != (2, )
+                or valid_uv_max.dim() - 1 > len(lead)):
+            raise ValueError('valid_uv_max: expected shape (..., 2) with at '
+                             f'most the leading dims {tuple(lead)}, got '
+                             f'{tuple(valid_uv_max.shape)}')
+    return out_hw, src_hw
+
+
+def sweep_grid(cur2prev_img: Tensor,
+               depths: Tensor,
+               out_hw: Tuple[int, int],
+               src_hw: Tuple[int, int],
+               eps: float = 1e-6,
+               valid_uv_max: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+    """Plane-sweep sampling grid: where each current pixel at each candidate
+    depth lands in the preceding frame.
+
+    For every pixel ``(u, v)`` of an ``out_hw`` grid (centres ``0..w-1``,
+    ``0..h-1``) and every depth ``d``, the preceding pixel is the
+    dehomogenized ``cur2prev_img @ (u*d, v*d, d, 1)``. Composed in float64
+    (division included) and returned in the dtype of ``depths``.
+
+    Args:
+        cur2prev_img: ``(..., 4, 4)`` matrix from :func:`pixel_transform`.
+        depths: ``(D,)`` candidate depths shared by all leading dims, or
+            ``(..., D)`` per leading index; all > 0.
+        out_hw: ``(h, w)`` of the current (output) grid.
+        src_hw: ``(H, W)`` of the sampled source map, both >= 2.
+        eps: projected depths ``<= eps`` (behind or on the camera plane) are
+            invalid.
+        valid_uv_max: optional ``(..., 2)`` largest source ``(u, v)`` counted
+            valid (e.g. the un-padded image extent in feature pixels);
+            defaults to ``(W - 1, H - 1)``.
+
+    Returns:
+        tuple: ``grid`` ``(..., D, h, w, 2)``: normalized ``(x, y)`` for
+        ``F.grid_sample(..., align_corners=True)``, equal to
+        ``INVALID_GRID_VALUE`` where invalid (always finite), and ``valid``
+        ``(..., D, h, w)`` bool: projected depth > ``eps`` and inside the
+        source.
+    """
+    out_hw, src_hw = _check_reprojection_args(cur2prev_img, depths, 'depths',
+                                              out_hw, src_hw, eps,
+                                              valid_uv_max)
+    lead = cur2prev_img.shape[:-2]
+    if depths.dim() != 1 and depths.dim() != len(lead) + 1:
+        raise ValueError('depths: expected shape (D,) or (..., D) with the '
+                         f'leading dims of cur2prev_img {tuple(lead)}, got '
+                         f'{tuple(depths.shape)}')
+    if not (depths > 0).all():
+        raise ValueError('depths: candidate depths must be > 0, got min '
+                         f'{depths.min().item()}')
+    rays, offset = _pixel_rays(cur2prev_img.double(), out_hw, src_hw)
+    rays = rays.unsqueeze(-4)  # (..., 1, 3, h, w)
+    offset = offset.unsqueeze(-4)  # (..., 1, 3, 1, 1)
+    dep = depths.double()[..., :, None, None]  # (..., D, 1, 1)
+    x_h, y_h, z = (torch.addcmul(offset[..., i, :, :], dep, rays[..., i, :, :])
+                   for i in range(3))
+    return _normalize(x_h, y_h, z, eps, valid_uv_max, src_hw, depths.dtype)
+
+
+def warp_grid(cur2prev_img: Tensor,
+              depth: Tensor,
+              src_hw: Tuple[int, int],
+              eps: float = 1e-6,
+              valid_uv_max: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+    """Sampling grid for a dense per-pixel depth map (view synthesis): the
+    same reprojection as :func:`sweep_grid` with one depth per pixel.
+
+    Args:
+        cur2prev_img: ``(..., 4, 4)`` matrix from :func:`pixel_transform`.
+        depth: ``(..., h, w)`` depth of every current pixel (any sign:
+            depths <= 0 give invalid samples).
+        src_hw: ``(H, W)`` of the sampled source map, both >= 2.
+        eps: projected depths ``<= eps`` are invalid.
+        valid_uv_max: as in :func:`sweep_grid`.
+
+    Returns:
+        tuple: ``grid`` ``(..., h, w, 2)`` in the dtype of ``depth`` and
+        ``valid`` ``(..., h, w)`` bool.
+    """
+    if not isinstance(depth, Tensor) or depth.dim() < 2:
+        raise ValueError('depth: expected a (..., h, w) tensor')
+    out_hw, src_hw = _check_reprojection_args(cur2prev_img, depth, 'depth',
+                                              depth.shape[-2:], src_hw, eps,
+                                              valid_uv_max)
+    lead = cur2prev_img.shape[:-2]
+    if depth.dim() != len(lead) + 2:
+        raise ValueError('depth: expected shape (..., h, w) with the leading '
+                         f'dims of cur2prev_img {tuple(lead)}, got '
+                         f'{tuple(depth.shape)}')
+    rays, offset = _pixel_rays(cur2prev_img.double(), out_hw, src_hw)
+    dep = depth.double()
+    positive = dep > eps
+    x_h, y_h, z = (torch.addcmul(offset[..., i, :, :], dep, rays[..., i, :, :])
+                   for i in range(3))
+    grid, valid = _normalize(x_h, y_h, z, eps, valid_uv_max, src_hw,
+                             depth.dtype)
+    valid = valid & positive
+    grid = torch.where(valid[..., None], grid,
+                       grid.new_tensor(INVALID_GRID_VALUE))
+    return grid, valid
+
+
+def project_points(points: Tensor,
+                   proj: Tensor,
+                   eps: float = 1e-6) -> Tuple[Tensor, Tensor]:
+    """Project 3D points with a 4x4 projection (e.g. ``cam2img`` or
+    ``cam2img @ lidar2cam``).
+
+    Args:
+        points: ``(..., P, 3)`` points.
+        proj: ``(..., 4, 4)`` projection to homogeneous pixels
+            ``(u*d, v*d, d, 1)``; leading dims broadcast with ``points``'.
+        eps: points with ``|d| <= eps`` are divided by ``eps`` instead (their
+            pixels are finite but meaningless; mask them with ``depth``).
+
+    Returns:
+        tuple: pixels ``(..., P, 2)`` and depths ``(..., P)``, computed in
+        float64 and returned in the dtype of ``points``.
+    """
+    if not isinstance(points, Tensor) or points.dim() < 2 or points.shape[
+            -1] != 3:
+        raise ValueError('points: expected a (..., P, 3) tensor, got '
+                         f'{getattr(points, "shape", type(points))}')
+    _check_mat4(proj, 'proj')
+    pts = points.double()
+    mat = proj.double()
+    hom = pts @ mat[..., :3, :3].transpose(-1, -2) + mat[..., None, :3, 3]
+    depth = hom[..., 2]
+    denom = torch.where(depth.abs() > eps, depth,
+                        torch.full_like(depth, max(eps, 1e-12)))
+    uv = hom[..., :2] / denom[..., None]
+    return uv.to(points.dtype), depth.to(points.dtype)
+
+
+def unproject_pixels(uv: Tensor, depth: Tensor, cam2img: Tensor) -> Tensor:
+    """Back-project pixels with depths to camera points, the inverse of
+    :func:`project_points` with ``proj = cam2img``.
+
+    Args:
+        uv: ``(..., P, 2)`` pixel coordinates.
+        depth: ``(..., P)`` depths (third coordinate of ``cam2img @ X``).
+        cam2img: ``(..., 4, 4)`` projection (validated with
+            :func:`check_cam2img`); leading dims broadcast.
+
+    Returns:
+        ``(..., P, 3)`` camera points, computed in float64 and returned in the
+        dtype of ``uv``.
+    """
+    if not isinstance(uv, Tensor) or uv.dim() < 2 or uv.shape[-1] != 2:
+        raise ValueError('uv: expected a (..., P, 2) tensor, got '
+                         f'{getattr(uv, "shape", type(uv))}')
+    if not isinstance(depth, Tensor) or depth.shape != uv.shape[:-1]:
+        raise ValueError(f'depth: expected shape {tuple(uv.shape[:-1])}, got '
+                         f'{getattr(depth, "shape", type(depth))}')
+    check_cam2img(cam2img)
+    dep = depth.double()[..., None]
+    hom = torch.cat([uv.double() * dep, dep, torch.ones_like(dep)], dim=-1)
+    img2cam = torch.linalg.inv(cam2img.double())
+    pts = hom @ img2cam[..., :3, :].transpose(-1, -2)
+    return pts.to(uv.dtype)
