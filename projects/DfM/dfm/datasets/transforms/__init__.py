@@ -1,2 +1,3 @@
 from .augmentation import *  # noqa: F401,F403
+from .formatting import *  # noqa: F401,F403
 from .loading import *  # noqa: F401,F403
