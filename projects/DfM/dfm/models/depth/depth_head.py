@@ -1,0 +1,306 @@
+"""Depth distribution from the fused cost volume, and its upsampling to the
+full bin count and to the depth-map resolution.
+
+Bins. The volume's ``D_c`` coarse candidates and the loss's ``D_f`` fine
+bins are both ``dfm.geometry.depth_bin_centers(d_min, d_max, n)`` (uniform,
+both ends included), so coarse bin ``i`` sits at fine index
+``i (D_f - 1) / (D_c - 1)`` exactly and linear interpolation along ``D``
+with ``align_corners=True`` reproduces any affine function of depth (in
+particular: the interpolated coarse centres are the fine centres).
+
+Pixels. A feature map of stride ``s`` has pixel ``j`` centred on image
+coordinate ``s j`` (``docs/conventions.md``); an output map of stride ``o``
+(1: the image) samples the features at ``o u / s`` with ``grid_sample``
+(``align_corners=True``, border padding for the last ``s - 1`` image
+columns/rows past the last feature centre). ``F.interpolate(...,
+align_corners=True)`` would map ``u`` to ``u (h - 1) / (H - 1)`` instead:
+up to ``s - 1`` image pixels off at the far border.
+
+Upsampling, as in PSMNet/DSGN/LIGA-Stereo (on which the paper builds): the
+coarse *logits* ``(B, D_c, h, w)`` are trilinearly interpolated (the
+separable product of the two interpolations above) to ``(B, D_f, H_o,
+W_o)`` and the softmax is taken over the ``D_f`` fine bins; the coarse
+distribution (softmax over ``D_c``) feeds the voxel lifting.
+"""
+from typing import Dict, Optional, Sequence, Tuple
+
+import torch
+import torch.nn.functional as F
+from mmdet3d.registry import MODELS
+from mmengine.model import BaseModule
+from torch import Tensor, nn
+
+from dfm.geometry.depth_bins import depth_bin_centers
+
+
+def interpolate_depth_bins(volume: Tensor, num_bins: int) -> Tensor:
+    """Linear interpolation along the depth axis (dim 1), ``align_corners
+    =True``: ``(B, D_c, *S)`` -> ``(B, num_bins, *S)``.
+
+    Exact on affine functions of the bin index (logits linear in depth stay
+    linear; the coarse centres become the fine centres). Applied to a
+    distribution (then renormalized), coarse bin ``i``'s mass becomes a hat
+    centred on ``c_i``: its mean is ``c_i`` to < 1 % of a fine bin inside
+    the range, but the hats of the two end bins are cut by the range ends,
+    so their means lie inside it (0.2 m for 72 -> 288 bins over [2, 59.6]).
+    """
+    if volume.dim() < 2:
+        raise ValueError('expected (B, D, ...), got shape '
+                         f'{tuple(volume.shape)}')
+    batch, depth = volume.shape[:2]
+    spatial = volume.shape[2:]
+    if depth == num_bins:
+        return volume
+    if depth < 2:
+        raise ValueError(f'need >= 2 coarse bins to interpolate, got {depth}')
+    rows = volume.reshape(batch, depth, -1).transpose(1, 2)
+    rows = F.interpolate(
+        rows.reshape(-1, 1, depth),
+        size=num_bins,
+        mode='linear',
+        align_corners=True)
+    rows = rows.reshape(batch, -1, num_bins).transpose(1, 2)
+    return rows.reshape(batch, num_bins, *spatial)
+
+
+def resample_feature_map(feat: Tensor, out_size: Sequence[int],
+                         feat_stride: int, out_stride: int) -> Tensor:
+    """Bilinearly resample a stride-``feat_stride`` map onto the grid of a
+    stride-``out_stride`` map (pixel ``j`` of a stride-``s`` map is centred
+    on image coordinate ``s j``).
+
+    Args:
+        feat: ``(B, C, h, w)``.
+        out_size: ``(H_o, W_o)``.
+        feat_stride: stride ``s`` of ``feat`` w.r.t. the image.
+        out_stride: stride ``o`` of the output w.r.t. the image.
+
+    Returns:
+        ``(B, C, H_o, W_o)``; identical to ``feat`` when the strides and
+        sizes agree.
+    """
+    if feat.dim() != 4:
+        raise ValueError(f'expected (B, C, h, w), got {tuple(feat.shape)}')
+    h, w = feat.shape[-2:]
+    out_h, out_w = int(out_size[0]), int(out_size[1])
+    if feat_stride == out_stride and (h, w) == (out_h, out_w):
+        return feat
+    ratio = out_stride / feat_stride
+    ys = torch.arange(out_h, dtype=feat.dtype, device=feat.device) * ratio
+    xs = torch.arange(out_w, dtype=feat.dtype, device=feat.device) * ratio
+    ys = 2 * ys / max(h - 1, 1) - 1
+    xs = 2 * xs / max(w - 1, 1) - 1
+    grid = torch.stack(torch.meshgrid(xs, ys, indexing='xy'), dim=-1)
+    grid = grid.unsqueeze(0).expand(feat.shape[0], -1, -1, -1)
+    return F.grid_sample(
+        feat, grid, mode='bilinear', padding_mode='border', align_corners=True)
+
+
+def downsample_depth_map(depth_map: Tensor, fg_mask: Optional[Tensor],
+                         stride: int) -> Tuple[Tensor, Optional[Tensor]]:
+    """Bring a sparse LiDAR depth map to a stride-``stride`` grid without
+    averaging in the empty (0) pixels.
+
+    Output pixel ``j`` takes the *nearest* (smallest) valid depth in the
+    ``(2 (stride // 2) + 1)``-wide window centred on image coordinate
+    ``stride * j`` (so occlusion boundaries keep the front surface, as the
+    z-buffer did), and the foreground flag of that same pixel; 0 / False
+    where the window holds no LiDAR. Output size ``ceil(H / stride)``, the
+    size of a map made by stride-2 "same" convolutions.
+
+    Args:
+        depth_map: ``(B, H, W)``, metres, 0 = no LiDAR.
+        fg_mask: ``(B, H, W)`` bool or ``None``.
+        stride: integer >= 1 (1 returns the inputs).
+
+    Returns:
+        ``(depth (B, h, w), fg_mask (B, h, w) or None)``.
+    """
+    if depth_map.dim() != 3:
+        raise ValueError('depth_map: expected (B, H, W), got '
+                         f'{tuple(depth_map.shape)}')
+    if fg_mask is not None and fg_mask.shape != depth_map.shape:
+        raise ValueError(f'fg_mask {tuple(fg_mask.shape)} must match '
+                         f'depth_map {tuple(depth_map.shape)}')
+    if int(stride) != stride or stride < 1:
+        raise ValueError(f'stride must be an integer >= 1, got {stride}')
+    stride = int(stride)
+    if stride == 1:
+        return depth_map, fg_mask
+    half = stride // 2
+    valid = depth_map > 0
+    neg = torch.where(valid, -depth_map,
+                      torch.full_like(depth_map, float('-inf')))
+    pooled, idx = F.max_pool2d(
+        neg.unsqueeze(1),
+        kernel_size=2 * half + 1,
+        stride=stride,
+        padding=half,
+        return_indices=True)
+    pooled, idx = pooled.squeeze(1), idx.squeeze(1)
+    hit = torch.isfinite(pooled)
+    depth_out = torch.where(hit, -pooled, torch.zeros_like(pooled))
+    if fg_mask is None:
+        return depth_out, None
+    fg_out = fg_mask.flatten(1).gather(1, idx.flatten(1)).view_as(hit) & hit
+    return depth_out, fg_out
+
+
+@MODELS.register_module()
+class DfMDepthHead(BaseModule):
+    """Depth head: a 3x3x3 convolution of the fused volume to one logit per
+    coarse bin, the coarse distribution, and the fine distribution at the
+    depth-map resolution (see the module docstring for the exact geometry).
+
+    Args:
+        in_channels: channels of the fused volume ``P_fuse``.
+        depth_range: ``(d_min, d_max)`` first and last bin centre (metres).
+        num_coarse_bins: ``D_c``, the volume's candidates (paper 72).
+        num_bins: ``D_f``, the loss's bins (paper 288).
+        feat_stride: stride of the volume w.r.t. the image (paper 4).
+        out_stride: stride of the fine distribution w.r.t. the image
+            (paper 1: full resolution; a lean setting may keep
+            ``feat_stride`` and downsample the LiDAR map instead, see
+            :func:`downsample_depth_map`).
+        loss_depth: config of the depth loss (e.g. ``DfMDepthLoss``); its
+            ``depth_range`` and ``num_bins`` must be the head's. ``None``
+            builds a head without :meth:`loss`.
+    """
+
+    def __init__(self,
+                 in_channels: int,
+                 depth_range: Sequence[float] = (2.0, 59.6),
+                 num_coarse_bins: int = 72,
+                 num_bins: int = 288,
+                 feat_stride: int = 4,
+                 out_stride: int = 1,
+                 loss_depth: Optional[dict] = None,
+                 init_cfg: Optional[dict] = None) -> None:
+        super().__init__(init_cfg=init_cfg)
+        if len(depth_range) != 2:
+            raise ValueError(f'depth_range must be (d_min, d_max), got '
+                             f'{depth_range}')
+        if num_bins < num_coarse_bins:
+            raise ValueError(f'num_bins ({num_bins}) must be >= '
+                             f'num_coarse_bins ({num_coarse_bins})')
+        for name, value in (('feat_stride', feat_stride), ('out_stride',
+                                                           out_stride)):
+            if int(value) != value or value < 1:
+                raise ValueError(f'{name} must be an integer >= 1, got '
+                                 f'{value}')
+        self.depth_range = (float(depth_range[0]), float(depth_range[1]))
+        self.num_coarse_bins = num_coarse_bins
+        self.num_bins = num_bins
+        self.feat_stride = int(feat_stride)
+        self.out_stride = int(out_stride)
+        self.conv = nn.Conv3d(in_channels, 1, 3, padding=1)
+        self.register_buffer(
+            'coarse_centers',
+            depth_bin_centers(*self.depth_range, num_coarse_bins),
+            persistent=False)
+        self.register_buffer(
+            'bin_centers',
+            depth_bin_centers(*self.depth_range, num_bins),
+            persistent=False)
+        self.loss_depth = MODELS.build(
+            loss_depth) if loss_depth is not None else None
+        if self.loss_depth is not None:
+            loss_range = tuple(float(v) for v in self.loss_depth.depth_range)
+            if (loss_range != self.depth_range
+                    or self.loss_depth.num_bins != num_bins):
+                raise ValueError(
+                    f'loss_depth bins ({loss_range}, '
+                    f'{self.loss_depth.num_bins}) must equal the head\'s '
+                    f'({self.depth_range}, {num_bins})')
+
+    def forward(self, fused: Tensor) -> Tensor:
+        """``P_fuse (B, C, D_c, h, w)`` -> coarse logits ``(B, D_c, h, w)``.
+        """
+        if fused.dim() != 5 or fused.shape[2] != self.num_coarse_bins:
+            raise ValueError(f'expected (B, C, {self.num_coarse_bins}, h, w),'
+                             f' got {tuple(fused.shape)}')
+        return self.conv(fused).squeeze(1)
+
+    @staticmethod
+    def coarse_distribution(coarse_logits: Tensor) -> Tensor:
+        """Softmax over the coarse bins: ``(B, D_c, h, w)``."""
+        return coarse_logits.softmax(dim=1)
+
+    def out_size(self, img_size: Sequence[int]) -> Tuple[int, int]:
+        """``(H_o, W_o) = ceil(img_size / out_stride)``."""
+        o = self.out_stride
+        return (-(-int(img_size[0]) // o), -(-int(img_size[1]) // o))
+
+    def fine_logits(self, coarse_logits: Tensor,
+                    img_size: Sequence[int]) -> Tensor:
+        """Trilinear upsampling of the coarse logits to the fine bins at the
+        output stride.
+
+        Args:
+            coarse_logits: ``(B, D_c, h, w)``.
+            img_size: ``(H, W)`` of the (augmented) input image.
+
+        Returns:
+            ``(B, D_f, H_o, W_o)`` logits (softmax over dim 1 gives the
+            fine depth distribution).
+        """
+        if (coarse_logits.dim() != 4
+                or coarse_logits.shape[1] != self.num_coarse_bins):
+            raise ValueError(f'coarse_logits: expected (B, '
+                             f'{self.num_coarse_bins}, h, w), got '
+                             f'{tuple(coarse_logits.shape)}')
+        spatial = resample_feature_map(coarse_logits, self.out_size(img_size),
+                                       self.feat_stride, self.out_stride)
+        return interpolate_depth_bins(spatial, self.num_bins)
+
+    def expected_depth(self, fine_logits: Tensor) -> Tensor:
+        """Expected depth ``sum_j p_j d_j`` of the fine distribution:
+        ``(B, D_f, H_o, W_o)`` -> ``(B, H_o, W_o)`` metres."""
+        if fine_logits.dim() != 4 or fine_logits.shape[1] != self.num_bins:
+            raise ValueError(f'fine_logits: expected (B, {self.num_bins}, '
+                             f'H, W), got {tuple(fine_logits.shape)}')
+        prob = fine_logits.softmax(dim=1)
+        return torch.einsum('bdhw,d->bhw', prob,
+                            self.bin_centers.to(prob.dtype))
+
+    def predict_depth_map(self, coarse_logits: Tensor,
+                          img_size: Sequence[int]) -> Tensor:
+        """Depth map at image resolution: the expected depth of the fine
+        distribution (at the output stride), resampled bilinearly to the
+        image grid when ``out_stride > 1``.
+
+        Args:
+            coarse_logits: ``(B, D_c, h, w)``.
+            img_size: ``(H, W)``.
+
+        Returns:
+            ``(B, H, W)`` metres, inside ``depth_range``.
+        """
+        depth = self.expected_depth(self.fine_logits(coarse_logits, img_size))
+        img_h, img_w = int(img_size[0]), int(img_size[1])
+        return resample_feature_map(
+            depth.unsqueeze(1), (img_h, img_w), self.out_stride, 1).squeeze(1)
+
+    def loss(self, coarse_logits: Tensor, depth_map: Tensor,
+             fg_mask: Optional[Tensor]) -> Dict[str, Tensor]:
+        """Depth loss of the fine distribution against the LiDAR depth map.
+
+        Args:
+            coarse_logits: ``(B, D_c, h, w)``.
+            depth_map: ``(B, H, W)`` metres at image resolution, 0 = none.
+            fg_mask: ``(B, H, W)`` bool (inside a GT 2D box) or ``None``.
+
+        Returns:
+            ``dict(loss_depth=scalar)``.
+        """
+        if self.loss_depth is None:
+            raise ValueError('DfMDepthHead was built without loss_depth')
+        if depth_map.dim() != 3:
+            raise ValueError('depth_map: expected (B, H, W), got '
+                             f'{tuple(depth_map.shape)}')
+        depth_map, fg_mask = downsample_depth_map(depth_map, fg_mask,
+                                                  self.out_stride)
+        fine = self.fine_logits(coarse_logits,
+                                (depth_map.shape[-2] * self.out_stride,
+                                 depth_map.shape[-1] * self.out_stride))
+        return dict(loss_depth=self.loss_depth(fine, depth_map, fg_mask))

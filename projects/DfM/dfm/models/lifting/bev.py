@@ -1,0 +1,125 @@
+"""Voxel features -> BEV features (appendix "3D Backbone and 3D Head")."""
+from typing import Optional
+
+from mmcv.cnn import ConvModule
+from mmdet3d.registry import MODELS
+from torch import Tensor, nn
+
+
+@MODELS.register_module()
+class VoxelToBEV(nn.Module):
+    """3D conv on the voxel grid, height downsampling, height merged into
+    channels.
+
+    Args:
+        in_channels: voxel feature channels ``C``.
+        mid_channels: channels after the 3D convs ``C'``.
+        num_height: voxels along the height axis ``nz``.
+        height_stride: stride of the height-downsampling conv (``nz`` must be
+            divisible by it).
+        norm_cfg: 3D norm layer (``BN3d``; ``GN`` for CPU distributed runs).
+    """
+
+    def __init__(self,
+                 in_channels: int,
+                 mid_channels: int,
+                 num_height: int,
+                 height_stride: int = 2,
+                 norm_cfg: Optional[dict] = None) -> None:
+        super().__init__()
+        if num_height % height_stride:
+            raise ValueError(f'num_height ({num_height}) must be divisible '
+                             f'by height_stride ({height_stride})')
+        norm_cfg = norm_cfg or dict(type='BN3d')
+        self.conv = ConvModule(
+            in_channels,
+            mid_channels,
+            3,
+            padding=1,
+            conv_cfg=dict(type='Conv3d'),
+            norm_cfg=norm_cfg)
+        self.down = ConvModule(
+            mid_channels,
+            mid_channels,
+            3,
+            stride=(height_stride, 1, 1),
+            padding=1,
+            conv_cfg=dict(type='Conv3d'),
+            norm_cfg=norm_cfg)
+        self.out_channels = mid_channels * (num_height // height_stride)
+
+    def forward(self, voxels: Tensor) -> Tensor:
+        """
+        Args:
+            voxels: ``(B, C, nz, ny, nx)``.
+
+        Returns:
+            ``(B, C' * nz / height_stride, ny, nx)`` BEV features.
+        """
+        x = self.down(self.conv(voxels))
+        batch, channels, height, ny, nx = x.shape
+        return x.reshape(batch, channels * height, ny, nx)
+
+
+@MODELS.register_module()
+class BEVHourglass(nn.Module):
+    """2D hourglass: two stride-2 downsamplings and two upsamplings with skip
+    connections.
+
+    Args:
+        in_channels: input BEV channels.
+        channels: working channels (output has this many).
+        norm_cfg: 2D norm layer.
+    """
+
+    def __init__(self,
+                 in_channels: int,
+                 channels: int,
+                 norm_cfg: Optional[dict] = None) -> None:
+        super().__init__()
+        norm_cfg = norm_cfg or dict(type='BN')
+
+        def conv(cin, cout, stride=1):
+            return ConvModule(
+                cin, cout, 3, stride=stride, padding=1, norm_cfg=norm_cfg)
+
+        self.stem = conv(in_channels, channels)
+        self.down1 = nn.Sequential(
+            conv(channels, channels * 2, 2), conv(channels * 2, channels * 2))
+        self.down2 = nn.Sequential(
+            conv(channels * 2, channels * 2, 2),
+            conv(channels * 2, channels * 2))
+        self.up2 = ConvModule(
+            channels * 2,
+            channels * 2,
+            3,
+            stride=2,
+            padding=1,
+            conv_cfg=dict(type='deconv', output_padding=1),
+            norm_cfg=norm_cfg)
+        self.up1 = ConvModule(
+            channels * 2,
+            channels,
+            3,
+            stride=2,
+            padding=1,
+            conv_cfg=dict(type='deconv', output_padding=1),
+            norm_cfg=norm_cfg)
+        self.out_channels = channels
+
+    def forward(self, bev: Tensor) -> Tensor:
+        """
+        Args:
+            bev: ``(B, C_in, H, W)``, ``H`` and ``W`` divisible by 4.
+
+        Returns:
+            ``(B, channels, H, W)``.
+        """
+        if bev.shape[-2] % 4 or bev.shape[-1] % 4:
+            raise ValueError('BEVHourglass needs H and W divisible by 4, got '
+                             f'{tuple(bev.shape[-2:])}')
+        x0 = self.stem(bev)
+        x1 = self.down1(x0)
+        x2 = self.down2(x1)
+        x1 = self.up2(x2) + x1
+        return self.up1(x1) + x0

@@ -1,0 +1,173 @@
+"""Stereo space -> voxel space -> bird's-eye view.
+
+The stereo-space volume lives on the plane-sweep grid of the current frame
+(feature pixel ``(u, v)`` times candidate depth ``d``); detection works on a
+regular voxel grid. Each voxel centre is projected with the current frame's
+(augmented) ``cam2img`` and the volume is sampled there (trilinear).
+
+The voxel grid is defined in a *BEV frame*: a fixed rotation of mmdet3d's
+camera frame with x forward (= cam z), y left (= -cam x) and z up
+(= -cam y), i.e. LiDAR-like axes without any extrinsic calibration, so that
+mmdet3d's BEV anchor machinery (x-y ground plane) applies and boxes convert
+exactly to and from camera boxes (a pure rotation, see
+:data:`BEV2CAM`). A point cloud range ``[x_min, y_min, z_min, x_max, y_max,
+z_max]`` is given in this frame; the paper's range (Z depth [2, 59.6] m,
+X [-30, 30] m, Y (height, down) [-1, 3] m in camera axes) is
+``[2.0, -30.4, -3.0, 59.6, 30.4, 1.0]`` with 0.2 m voxels (the official
+release's +-30.4 m width, a multiple of the voxel size and of 32 voxels).
+"""
+from typing import Sequence, Tuple
+
+import torch
+import torch.nn.functional as F
+from mmdet3d.registry import MODELS
+from torch import Tensor, nn
+
+from ...geometry.projection import pixels_to_grid, project_points
+
+# Maps BEV-frame points to camera points: cam = BEV2CAM @ bev.
+BEV2CAM = (
+    (0., -1., 0., 0.),
+    (0., 0., -1., 0.),
+    (1., 0., 0., 0.),
+    (0., 0., 0., 1.),
+)
+
+# Grid value for samples that must read zeros (outside every volume axis).
+_OUTSIDE = -2.0
+
+
+def voxel_grid_shape(point_cloud_range: Sequence[float],
+                     voxel_size: Sequence[float]) -> Tuple[int, int, int]:
+    """``(nz, ny, nx)`` voxel counts of a range in the BEV frame.
+
+    Raises:
+        ValueError: if the range is empty or not a multiple of the size.
+    """
+    if len(point_cloud_range) != 6 or len(voxel_size) != 3:
+        raise ValueError('point_cloud_range must have 6 values and '
+                         'voxel_size 3, got '
+                         f'{point_cloud_range} and {voxel_size}')
+    counts = []
+    for axis in range(3):
+        extent = point_cloud_range[axis + 3] - point_cloud_range[axis]
+        if voxel_size[axis] <= 0 or extent <= 0:
+            raise ValueError(f'axis {axis}: empty range {point_cloud_range} '
+                             f'or non-positive voxel size {voxel_size}')
+        count = extent / voxel_size[axis]
+        if abs(count - round(count)) > 1e-6:
+            raise ValueError(f'axis {axis}: range extent {extent} is not a '
+                             f'multiple of the voxel size {voxel_size[axis]}')
+        counts.append(int(round(count)))
+    nx, ny, nz = counts
+    return nz, ny, nx
+
+
+def voxel_centers_cam(point_cloud_range: Sequence[float],
+                      voxel_size: Sequence[float]) -> Tensor:
+    """Voxel centres of a BEV-frame grid, expressed in the camera frame.
+
+    Returns:
+        ``(nz, ny, nx, 3)`` float64 camera-frame points; index ``[k, j, i]``
+        is the voxel at BEV ``(x_i, y_j, z_k)``.
+    """
+    nz, ny, nx = voxel_grid_shape(point_cloud_range, voxel_size)
+    axes = [
+        point_cloud_range[a] +
+        (torch.arange(n, dtype=torch.float64) + 0.5) * voxel_size[a]
+        for a, n in enumerate((nx, ny, nz))
+    ]
+    zz, yy, xx = torch.meshgrid(axes[2], axes[1], axes[0], indexing='ij')
+    bev = torch.stack([xx, yy, zz], dim=-1)  # (nz, ny, nx, 3)
+    bev2cam = torch.tensor(BEV2CAM, dtype=torch.float64)[:3, :3]
+    return bev @ bev2cam.T
+
+
+def stereo_to_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
+                         feat_hw: Tuple[int, int], stride: int,
+                         depth_range: Tuple[float, float]) -> Tensor:
+    """``F.grid_sample`` coordinates of voxel centres in a stereo volume.
+
+    Args:
+        centers_cam: ``(nz, ny, nx, 3)`` camera-frame voxel centres.
+        cam2img: ``(B, 4, 4)`` current-frame projections (augmented).
+        feat_hw: ``(h, w)`` of the volume's feature grid.
+        stride: image pixels per feature pixel (feature pixel ``j`` is centred
+            on image coordinate ``stride * j``).
+        depth_range: ``(d_min, d_max)``: the volume's first and last depth
+            centres (uniform bins, ``dfm.geometry.depth_bin_centers``).
+
+    Returns:
+        ``(B, nz, ny, nx, 3)`` normalized ``(x, y, z)`` coordinates for a
+        5D ``F.grid_sample(align_corners=True)`` on a ``(B, C, D, h, w)``
+        volume; voxels behind the camera get an outside value (read zeros).
+    """
+    if cam2img.dim() != 3 or cam2img.shape[-2:] != (4, 4):
+        raise ValueError('cam2img: expected (B, 4, 4), got '
+                         f'{tuple(cam2img.shape)}')
+    d_min, d_max = depth_range
+    if not 0 < d_min < d_max:
+        raise ValueError(f'depth_range must satisfy 0 < min < max, got '
+                         f'{depth_range}')
+    grid_shape = centers_cam.shape[:3]
+    points = centers_cam.reshape(1, -1, 3).to(cam2img)  # (1, P, 3)
+    uv, depth = project_points(points.double(), cam2img.double())  # (B, P, .)
+    uv_grid = pixels_to_grid(uv / stride, feat_hw)  # (B, P, 2)
+    d_grid = 2 * (depth - d_min) / (d_max - d_min) - 1  # (B, P)
+    grid = torch.cat([uv_grid, d_grid[..., None]], dim=-1)
+    grid = torch.where((depth > 0)[..., None], grid, grid.new_tensor(_OUTSIDE))
+    return grid.reshape(cam2img.shape[0], *grid_shape, 3)
+
+
+@MODELS.register_module()
+class StereoVolumeToVoxel(nn.Module):
+    """Samples a stereo-space volume at the voxel centres of a BEV-frame grid.
+
+    Args:
+        point_cloud_range: ``[x_min, y_min, z_min, x_max, y_max, z_max]`` in
+            the BEV frame (module docstring).
+        voxel_size: ``(dx, dy, dz)`` in metres.
+        depth_range: ``(d_min, d_max)`` first/last depth centre of the volume.
+        stride: image pixels per volume pixel.
+    """
+
+    def __init__(self,
+                 point_cloud_range: Sequence[float] = (2.0, -30.4, -3.0, 59.6,
+                                                       30.4, 1.0),
+                 voxel_size: Sequence[float] = (0.2, 0.2, 0.2),
+                 depth_range: Tuple[float, float] = (2.0, 59.6),
+                 stride: int = 4) -> None:
+        super().__init__()
+        self.point_cloud_range = tuple(point_cloud_range)
+        self.voxel_size = tuple(voxel_size)
+        self.depth_range = tuple(depth_range)
+        self.stride = stride
+        self.grid_shape = voxel_grid_shape(point_cloud_range, voxel_size)
+        self.register_buffer(
+            'centers_cam',
+            voxel_centers_cam(point_cloud_range, voxel_size).float(),
+            persistent=False)
+
+    def forward(self, volume: Tensor, cam2img: Tensor) -> Tensor:
+        """
+        Args:
+            volume: ``(B, C, D, h, w)`` stereo-space features.
+            cam2img: ``(B, 4, 4)`` current-frame projections (augmented).
+
+        Returns:
+            ``(B, C, nz, ny, nx)`` voxel features (zeros outside the frustum).
+        """
+        if volume.dim() != 5 or volume.shape[0] != cam2img.shape[0]:
+            raise ValueError('volume (B, C, D, h, w) and cam2img (B, 4, 4) '
+                             'must share B, got '
+                             f'{tuple(volume.shape)} and '
+                             f'{tuple(cam2img.shape)}')
+        grid = stereo_to_voxel_grid(self.centers_cam, cam2img,
+                                    tuple(volume.shape[-2:]), self.stride,
+                                    self.depth_range)
+        return F.grid_sample(
+            volume,
+            grid.to(volume.dtype),
+            mode='bilinear',
+            padding_mode='zeros',
+            align_corners=True)
