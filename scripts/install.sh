@@ -29,8 +29,9 @@ fi
 
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 PIP=("$VENV/bin/python" -m pip install --disable-pip-version-check -q)
-# mmcv's setup.py imports pkg_resources: keep setuptools < 70.
-"${PIP[@]}" "setuptools==69.5.1" wheel ninja
+# torch 2.13 requires setuptools >= 77 (mmcv's source build needs < 70: see below).
+SETUPTOOLS=setuptools==80.9.0
+"${PIP[@]}" "$SETUPTOOLS" wheel
 "${PIP[@]}" torch==2.13.0
 "${PIP[@]}" -r requirements/runtime.txt -r requirements/tests.txt
 
@@ -42,8 +43,15 @@ if ! "$VENV/bin/python" -c "import mmcv, mmcv._ext; assert mmcv.__version__ == '
     "${PIP[@]}" --no-deps "$WHEEL"
   else
     echo "install: building mmcv 2.1.0 with its ops from source (about 11 minutes on 2 cores)"
+    # mmcv's setup.py imports pkg_resources and needs torch at build time: build it
+    # without isolation under setuptools < 70, then restore torch's setuptools.
+    BUILD_DIR=$(mktemp -d)
+    "${PIP[@]}" "setuptools==69.5.1" ninja
     MMCV_WITH_OPS=1 FORCE_CUDA=0 MAX_JOBS=${MAX_JOBS:-2} \
-      "${PIP[@]}" --no-deps --no-build-isolation mmcv==2.1.0
+      "$VENV/bin/python" -m pip wheel -q --no-deps --no-build-isolation mmcv==2.1.0 -w "$BUILD_DIR"
+    "${PIP[@]}" "$SETUPTOOLS"
+    "${PIP[@]}" --no-deps "$BUILD_DIR"/mmcv-2.1.0-*.whl
+    rm -rf "$BUILD_DIR"
   fi
 fi
 

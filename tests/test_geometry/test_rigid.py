@@ -16,14 +16,14 @@ def _pose(yaw_deg, t):
 
 def test_rigid_inverse_numpy_and_torch_round_trip():
     pose = _pose(7.3, [0.21, 0.06, 0.96])
-    np.testing.assert_allclose(rigid_inverse(pose) @ pose, np.eye(4),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        rigid_inverse(pose) @ pose, np.eye(4), atol=1e-12)
     batch = torch.from_numpy(np.stack([pose, _pose(-3, [1, 2, 3])]))
     inv = rigid_inverse(batch)
     assert inv.dtype == torch.float64 and inv.shape == (2, 4, 4)
-    torch.testing.assert_close(inv @ batch,
-                               torch.eye(4, dtype=torch.float64).expand(
-                                   2, 4, 4))
+    torch.testing.assert_close(
+        inv @ batch,
+        torch.eye(4, dtype=torch.float64).expand(2, 4, 4))
 
 
 def test_relative_pose_recovers_motion():

@@ -30,8 +30,8 @@ class _LineModel(BaseModel):
         self.linear = torch.nn.Linear(1, 1)
 
     def forward(self, inputs, targets, mode='tensor'):
-        pred = self.linear(torch.stack(inputs) if isinstance(inputs, list)
-                           else inputs)
+        pred = self.linear(
+            torch.stack(inputs) if isinstance(inputs, list) else inputs)
         if mode == 'loss':
             tgt = torch.stack(targets) if isinstance(targets, list) \
                 else targets

@@ -3,8 +3,8 @@
 Importing this package registers its modules in mmdet3d's registries
 (``custom_imports = dict(imports=['dfm'])`` in a config).
 """
-from .utils.checkpoint import register_checkpoint_safe_globals
 from . import datasets, geometry  # noqa: F401,E402  (registers modules)
+from .utils.checkpoint import register_checkpoint_safe_globals
 
 register_checkpoint_safe_globals()
 

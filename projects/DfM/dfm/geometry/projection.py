@@ -9,7 +9,7 @@ image coordinate ``s * j`` and ``F.grid_sample`` is called with
 ``align_corners=True``.
 
 Matrices are composed in float64; ``sweep_grid`` and ``warp_grid`` return
-grids in the dtype of the depths they are given.
+grids in the dtype of the depths they are given (see ``sweep_grid``).
 """
 from typing import Optional, Sequence, Tuple
 
@@ -18,13 +18,14 @@ from torch import Tensor
 
 from .rigid import check_rigid
 
-#: Grid value of invalid samples: outside ``[-1, 1]`` by more than a pixel for
+#: Grid value of invalid samples: at least 1.5 pixels outside the source for
 #: any source size >= 2, so ``F.grid_sample`` (zero padding) returns exactly 0.
-INVALID_GRID_VALUE = -2.0
+INVALID_GRID_VALUE = -4.0
 
-#: Tolerance in normalized units on the image borders. Projections within it
-#: are counted inside and clamped onto the border, so that float64 rounding
-#: cannot drop the last row/column (e.g. for the identity pose).
+#: Tolerance in normalized units on the image borders: projections within it
+#: are counted inside, so that rounding cannot drop the last row/column (the
+#: bilinear weight such a sample puts on the zero padding is < 1e-4 for
+#: sources up to 2000 pixels wide).
 _BORDER_TOL = 1e-7
 
 
@@ -122,8 +123,7 @@ def pixel_transform(cam2img_cur: Tensor,
     k_cur = cam2img_cur.double()
     feat2img = torch.diag(
         k_cur.new_tensor([float(stride), float(stride), 1., 1.]))
-    img2feat = torch.diag(
-        k_cur.new_tensor([1. / stride, 1. / stride, 1., 1.]))
+    img2feat = torch.diag(k_cur.new_tensor([1. / stride, 1. / stride, 1., 1.]))
     feat2cam = torch.linalg.solve(k_cur, feat2img.expand_as(k_cur))
     return img2feat @ cam2img_prev.double() @ cur2prev.double() @ feat2cam
 
@@ -159,17 +159,19 @@ def grid_to_pixels(grid: Tensor, hw: Sequence[int]) -> Tensor:
     return (grid + 1) * scale
 
 
-def _pixel_rays(mat: Tensor, out_hw: Tuple[int, int],
-                src_hw: Tuple[int, int]) -> Tuple[Tensor, Tensor]:
+def _pixel_rays(mat: Tensor, out_hw: Tuple[int, int], src_hw: Tuple[int, int],
+                dtype: torch.dtype) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
     """Per-pixel ray terms of ``norm @ mat`` for the homogeneous pixels
-    ``(u, v, 1)`` of an ``out_hw`` grid, where ``norm`` maps source pixels
-    to normalized grid coordinates.
+    ``(u, v, 1)`` of an ``out_hw`` grid, where ``norm`` maps source pixels to
+    normalized grid coordinates; composed in float64, returned in ``dtype``.
 
-    Returns ``rays`` ``(..., 3, h, w)`` and ``offset`` ``(..., 3, 1, 1)`` in
-    float64, such that the normalized homogeneous projection of depth ``d``
-    is ``d * rays + offset``.
+    Returns ``(ray_xy, ray_z, offset_xy, offset_z)`` with shapes
+    ``(..., h, w, 2)``, ``(..., h, w)``, ``(..., 1, 1, 2)``, ``(..., 1, 1)``:
+    the normalized homogeneous projection at depth ``d`` is
+    ``(d * ray_xy + offset_xy, d * ray_z + offset_z)``.
     """
     src_h, src_w = src_hw
+    mat = mat.double()
     norm = mat.new_tensor([[2. / (src_w - 1), 0., -1.],
                            [0., 2. / (src_h - 1), -1.], [0., 0., 1.]])
     mat3 = norm @ mat[..., :3, :]  # (..., 3, 4)
@@ -178,26 +180,31 @@ def _pixel_rays(mat: Tensor, out_hw: Tuple[int, int],
         torch.arange(height, dtype=mat.dtype, device=mat.device),
         torch.arange(width, dtype=mat.dtype, device=mat.device),
         indexing='ij')
-    pix = torch.stack([us, vs, torch.ones_like(us)])  # (3, h, w)
-    rays = torch.einsum('...ij,jhw->...ihw', mat3[..., :3], pix)
-    return rays, mat3[..., 3, None, None]
+    pix = torch.stack([us, vs, torch.ones_like(us)], dim=-1)  # (h, w, 3)
+    rays = torch.einsum('...ij,hwj->...hwi', mat3[..., :3], pix).to(dtype)
+    offset = mat3[..., None, None, :, 3].to(dtype)  # (..., 1, 1, 3)
+    return (rays[..., :2].contiguous(), rays[..., 2].contiguous(),
+            offset[..., :2], offset[..., 2])
 
 
-def _normalize(x_h: Tensor, y_h: Tensor, z: Tensor, eps: float,
-               valid_uv_max: Optional[Tensor], src_hw: Tuple[int, int],
-               dtype: torch.dtype) -> Tuple[Tensor, Tensor]:
-    """Divide normalized homogeneous projections by their depth ``z``.
+def _normalize(xy_h: Tensor, z: Tensor, eps: float,
+               valid_uv_max: Optional[Tensor],
+               src_hw: Tuple[int, int]) -> Tuple[Tensor, Tensor]:
+    """Divide normalized homogeneous projections ``xy_h`` ``(*S, 2)`` by
+    their depth ``z`` ``(*S)``.
 
-    Returns the grid ``(*z.shape, 2)`` (invalid samples set to
-    ``INVALID_GRID_VALUE``) in ``dtype`` and the validity ``z.shape``.
+    Returns the grid ``(*S, 2)`` (invalid samples set to
+    ``INVALID_GRID_VALUE``) and the validity ``(*S)``. Written for few
+    passes over memory: this runs on every (depth, pixel) of the volume.
     """
     valid = z > eps
-    z_safe = torch.where(valid, z, torch.ones_like(z))
-    x = x_h / z_safe
-    y = y_h / z_safe
+    grid = xy_h / z.clamp_min(max(eps, 1e-12)).unsqueeze(-1)
     lim = 1 + _BORDER_TOL
     if valid_uv_max is None:
-        x_max = y_max = lim
+        # both |x| and |y| within bounds: the contiguous (..., 2) bool pair
+        # read as one int16 equals 0x0101 (cheaper than a reduction)
+        inside = (grid.abs() <= lim).view(torch.int16).squeeze(-1) == 0x0101
+        valid = valid & inside
     else:
         src_h, src_w = src_hw
         bound = valid_uv_max.to(z)
@@ -206,11 +213,12 @@ def _normalize(x_h: Tensor, y_h: Tensor, z: Tensor, eps: float,
         y_max = bound[..., 1] * (2. / (src_h - 1)) - 1 + _BORDER_TOL
         x_max = x_max.reshape(x_max.shape + extra)
         y_max = y_max.reshape(y_max.shape + extra)
-    valid = valid & (x >= -lim) & (x <= x_max) & (y >= -lim) & (y <= y_max)
-    grid = torch.stack([x.clamp(-1, 1), y.clamp(-1, 1)], dim=-1)
-    grid = torch.where(valid[..., None], grid,
-                       grid.new_tensor(INVALID_GRID_VALUE))
-    return grid.to(dtype), valid
+        x, y = grid.unbind(-1)
+        valid = (
+            valid & (grid.amin(dim=-1) >= -lim) & (x <= x_max)
+            & (y <= y_max))
+    return torch.where(
+        valid.unsqueeze(-1), grid, grid.new_tensor(INVALID_GRID_VALUE)), valid
 
 
 def _check_reprojection_args(cur2prev_img: Tensor, depths: Tensor,
@@ -247,8 +255,12 @@ def sweep_grid(cur2prev_img: Tensor,
 
     For every pixel ``(u, v)`` of an ``out_hw`` grid (centres ``0..w-1``,
     ``0..h-1``) and every depth ``d``, the preceding pixel is the
-    dehomogenized ``cur2prev_img @ (u*d, v*d, d, 1)``. Composed in float64
-    (division included) and returned in the dtype of ``depths``.
+    dehomogenized ``cur2prev_img @ (u*d, v*d, d, 1)``. The per-pixel rays
+    (matrix times ``(u, v, 1)``, normalization folded in) are composed in
+    float64; the per-depth affine step and the division run in the dtype of
+    ``depths`` (float32: < 1e-4 px from the float64 result at the KITTI
+    shape, tested; float64 depths give a float64 grid), which keeps the grid
+    cheap next to the ``grid_sample`` it feeds.
 
     Args:
         cur2prev_img: ``(..., 4, 4)`` matrix from :func:`pixel_transform`.
@@ -280,13 +292,14 @@ def sweep_grid(cur2prev_img: Tensor,
     if not (depths > 0).all():
         raise ValueError('depths: candidate depths must be > 0, got min '
                          f'{depths.min().item()}')
-    rays, offset = _pixel_rays(cur2prev_img.double(), out_hw, src_hw)
-    rays = rays.unsqueeze(-4)  # (..., 1, 3, h, w)
-    offset = offset.unsqueeze(-4)  # (..., 1, 3, 1, 1)
-    dep = depths.double()[..., :, None, None]  # (..., D, 1, 1)
-    x_h, y_h, z = (torch.addcmul(offset[..., i, :, :], dep, rays[..., i, :, :])
-                   for i in range(3))
-    return _normalize(x_h, y_h, z, eps, valid_uv_max, src_hw, depths.dtype)
+    ray_xy, ray_z, off_xy, off_z = _pixel_rays(cur2prev_img, out_hw, src_hw,
+                                               depths.dtype)
+    dep = depths[..., :, None, None]  # (..., D, 1, 1)
+    z = torch.addcmul(off_z.unsqueeze(-3), dep, ray_z.unsqueeze(-3))
+    xy_h = torch.addcmul(
+        off_xy.unsqueeze(-4), dep.unsqueeze(-1),
+        ray_xy.unsqueeze(-4))  # (..., D, h, w, 2)
+    return _normalize(xy_h, z, eps, valid_uv_max, src_hw)
 
 
 def warp_grid(cur2prev_img: Tensor,
@@ -319,14 +332,12 @@ def warp_grid(cur2prev_img: Tensor,
         raise ValueError('depth: expected shape (..., h, w) with the leading '
                          f'dims of cur2prev_img {tuple(lead)}, got '
                          f'{tuple(depth.shape)}')
-    rays, offset = _pixel_rays(cur2prev_img.double(), out_hw, src_hw)
-    dep = depth.double()
-    positive = dep > eps
-    x_h, y_h, z = (torch.addcmul(offset[..., i, :, :], dep, rays[..., i, :, :])
-                   for i in range(3))
-    grid, valid = _normalize(x_h, y_h, z, eps, valid_uv_max, src_hw,
-                             depth.dtype)
-    valid = valid & positive
+    ray_xy, ray_z, off_xy, off_z = _pixel_rays(cur2prev_img, out_hw, src_hw,
+                                               depth.dtype)
+    z = torch.addcmul(off_z, depth, ray_z)
+    xy_h = torch.addcmul(off_xy, depth.unsqueeze(-1), ray_xy)
+    grid, valid = _normalize(xy_h, z, eps, valid_uv_max, src_hw)
+    valid = valid & (depth > eps)
     grid = torch.where(valid[..., None], grid,
                        grid.new_tensor(INVALID_GRID_VALUE))
     return grid, valid
@@ -349,8 +360,8 @@ def project_points(points: Tensor,
         tuple: pixels ``(..., P, 2)`` and depths ``(..., P)``, computed in
         float64 and returned in the dtype of ``points``.
     """
-    if not isinstance(points, Tensor) or points.dim() < 2 or points.shape[
-            -1] != 3:
+    if not isinstance(points,
+                      Tensor) or points.dim() < 2 or points.shape[-1] != 3:
         raise ValueError('points: expected a (..., P, 3) tensor, got '
                          f'{getattr(points, "shape", type(points))}')
     _check_mat4(proj, 'proj')

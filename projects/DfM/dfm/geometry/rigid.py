@@ -8,7 +8,9 @@ import torch
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
 
-def check_rigid(mat: ArrayLike, name: str = 'pose', atol: float = 1e-4) -> None:
+def check_rigid(mat: ArrayLike,
+                name: str = 'pose',
+                atol: float = 1e-4) -> None:
     """Raise ``ValueError`` unless ``mat`` is a (batch of) finite rigid 4x4
     transform(s).
 
@@ -18,7 +20,8 @@ def check_rigid(mat: ArrayLike, name: str = 'pose', atol: float = 1e-4) -> None:
         atol: tolerance on ``R^T R = I``, ``det R = 1`` and the last row.
     """
     m = mat.detach().cpu().double().numpy() if isinstance(
-        mat, torch.Tensor) else np.asarray(mat, dtype=np.float64)
+        mat, torch.Tensor) else np.asarray(
+            mat, dtype=np.float64)
     if m.shape[-2:] != (4, 4):
         raise ValueError(f'{name}: expected a (..., 4, 4) rigid transform, '
                          f'got shape {tuple(m.shape)}')

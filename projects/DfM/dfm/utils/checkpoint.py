@@ -21,9 +21,9 @@ def _numpy_safe_globals() -> list:
     """The numpy callables and classes that pickled arrays/scalars use."""
     multiarray = np.core.multiarray  # numpy < 2 is pinned by mmdet3d
     dtype_classes = [
-        type(np.dtype(name)) for name in ('float64', 'float32', 'float16',
-                                          'int64', 'int32', 'int16', 'int8',
-                                          'uint8', 'bool')
+        type(np.dtype(name))
+        for name in ('float64', 'float32', 'float16', 'int64', 'int32',
+                     'int16', 'int8', 'uint8', 'bool')
     ]
     return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype
             ] + dtype_classes
