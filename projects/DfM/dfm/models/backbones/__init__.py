@@ -1,0 +1,3 @@
+from .dfm_resnet import DfMResNet
+
+__all__ = ['DfMResNet']

@@ -1,0 +1,379 @@
+"""DfMFeatureNeck (SPP + U-Net) on DfMResNet, and mmdet's ATSSHead on its
+semantic pyramid: output contract, stride alignment, gradients, batch
+invariance, parameter counts and the auxiliary 2D loss."""
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+from mmdet3d.registry import MODELS
+from mmdet.structures import DetDataSample
+from mmengine.registry import DefaultScope
+from mmengine.structures import InstanceData
+from torch import nn
+
+from dfm.models.backbones.dfm_resnet import DfMResNet
+from dfm.models.necks import feature_neck
+from dfm.models.necks.feature_neck import (DfMFeatureNeck,
+                                           spp_upsample_aligned,
+                                           upsample2x_aligned)
+
+# The auxiliary 2D head of the paper: mmdet's ATSSHead, one square anchor
+# per position of 8 * stride = 32..512 pixels on the strides 4..64 pyramid;
+# focal 1.0 / GIoU 2.0 / centerness 1.0. The nested types carry the mmdet
+# scope because they are built while mmdet3d is the default scope.
+ATSS_HEAD = dict(
+    type='mmdet.ATSSHead',
+    num_classes=3,
+    in_channels=64,
+    stacked_convs=2,
+    feat_channels=64,
+    norm_cfg=dict(type='GN', num_groups=32, requires_grad=True),
+    anchor_generator=dict(
+        type='mmdet.AnchorGenerator',
+        ratios=[1.0],
+        octave_base_scale=8,
+        scales_per_octave=1,
+        strides=[4, 8, 16, 32, 64]),
+    bbox_coder=dict(
+        type='mmdet.DeltaXYWHBBoxCoder',
+        target_means=[0.0, 0.0, 0.0, 0.0],
+        target_stds=[0.1, 0.1, 0.2, 0.2]),
+    loss_cls=dict(
+        type='mmdet.FocalLoss',
+        use_sigmoid=True,
+        gamma=2.0,
+        alpha=0.25,
+        loss_weight=1.0),
+    loss_bbox=dict(type='mmdet.GIoULoss', loss_weight=2.0),
+    loss_centerness=dict(
+        type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=1.0),
+    train_cfg=dict(
+        assigner=dict(
+            type='mmdet.ATSSAssigner',
+            topk=9,
+            iou_calculator=dict(type='mmdet.BboxOverlaps2D')),
+        sampler=dict(type='mmdet.PseudoSampler'),
+        allowed_border=-1,
+        pos_weight=-1,
+        debug=False),
+    test_cfg=dict(
+        nms_pre=1000,
+        min_bbox_size=0,
+        score_thr=0.05,
+        nms=dict(type='nms', iou_threshold=0.6),
+        max_per_img=100))
+
+
+def _small_model() -> tuple:
+    """A narrow ResNet-18 variant and its neck: the same code paths as the
+    paper's configuration at a fraction of the cost (for backward passes)."""
+    backbone = DfMResNet(depth=18, stage_channels=(32, 32, 32, 32))
+    neck = DfMFeatureNeck(
+        in_channels=(3, 32, 32, 32, 32),
+        up_channels=(32, 32),
+        sem_channels=(32, 32))
+    return backbone, neck
+
+
+def _ceil_div(n: int, d: int) -> int:
+    return -(-n // d)
+
+
+def _interp_axis(values: np.ndarray, axis: int, coords: np.ndarray,
+                 knots: np.ndarray) -> np.ndarray:
+    """Reference: ``np.interp`` of ``values`` (sampled at ``knots``) at
+    ``coords`` along ``axis`` (clamped outside the knots)."""
+    return np.apply_along_axis(lambda v: np.interp(coords, knots, v), axis,
+                               values)
+
+
+def _symmetrize_and_randomize(*models: nn.Module) -> None:
+    """Left-right symmetric conv kernels, random norm parameters."""
+    with torch.no_grad():
+        for model in models:
+            for m in model.modules():
+                if isinstance(m, nn.Conv2d):
+                    m.weight.copy_((m.weight + m.weight.flip(-1)) / 2)
+                if isinstance(m, (nn.BatchNorm2d, nn.GroupNorm)):
+                    m.weight.uniform_(0.5, 1.5)
+                    m.bias.uniform_(-0.2, 0.2)
+                if isinstance(m, nn.BatchNorm2d):
+                    m.running_mean.uniform_(-0.2, 0.2)
+                    m.running_var.uniform_(0.5, 2.0)
+
+
+@pytest.mark.parametrize('size', [(9, 13), (10, 14), (1, 2)])
+def test_upsample2x_aligned_matches_reference(size):
+    torch.manual_seed(0)
+    x = torch.randn(
+        1,
+        2,
+        _ceil_div(size[0], 2),
+        _ceil_div(size[1], 2),
+        dtype=torch.float64)
+    out = upsample2x_aligned(x, size)
+    ref = x.numpy()
+    for axis, n_out in ((2, size[0]), (3, size[1])):
+        n_in = ref.shape[axis]
+        ref = _interp_axis(ref, axis, np.arange(n_out) / 2, np.arange(n_in))
+    np.testing.assert_allclose(out.numpy(), ref, atol=1e-12)
+    # output pixel 2k is exactly input pixel k (same image position)
+    torch.testing.assert_close(out[..., ::2, ::2], x)
+    with pytest.raises(ValueError, match='not \\(2n - 1 or 2n\\)'):
+        upsample2x_aligned(x, (size[0] + 2, size[1]))
+
+
+@pytest.mark.parametrize('cell', [(8, 8), (4, 16), (64, 64)])
+def test_spp_upsample_aligned_matches_reference(cell):
+    torch.manual_seed(0)
+    x = torch.randn(1, 2, 17, 21, dtype=torch.float64)
+    kernel = (min(cell[0], 17), min(cell[1], 21))
+    pooled = F.avg_pool2d(x, kernel, kernel, ceil_mode=True)
+    # ceil_mode's last, partial cell averages only the pixels it covers
+    torch.testing.assert_close(
+        pooled[..., -1, -1], x[..., (pooled.shape[2] - 1) * kernel[0]:,
+                               (pooled.shape[3] - 1) * kernel[1]:].mean(
+                                   (-2, -1)))
+    out = spp_upsample_aligned(pooled, (17, 21), kernel)
+    ref = pooled.numpy()
+    for axis, (n, c) in zip((2, 3), zip((17, 21), kernel)):
+        starts = np.arange(0, n, c)
+        centres = (starts + np.minimum(starts + c, n) - 1) / 2
+        ref = _interp_axis(ref, axis, np.arange(n, dtype=float), centres)
+    np.testing.assert_allclose(out.numpy(), ref, atol=1e-12)
+    with pytest.raises(ValueError, match='pooled size'):
+        spp_upsample_aligned(pooled, (40, 21), kernel)
+
+
+@pytest.mark.parametrize('size', [(2, 64, 128), (1, 30, 61)])
+def test_output_contract(size):
+    batch, h, w = size
+    backbone, neck = DfMResNet(), MODELS.build(dict(type='DfMFeatureNeck'))
+    img = torch.randn(batch, 3, h, w)
+    with torch.no_grad():
+        outs = neck([img, *backbone(img)])
+    h4, w4 = _ceil_div(h, 4), _ceil_div(w, 4)
+    assert set(outs) == {'geo', 'geo_full', 'sem', 'sem_pyramid'}
+    assert outs['geo'].shape == (batch, 32, h4, w4)
+    assert outs['geo_full'].shape == (batch, 32, h, w)
+    assert outs['sem'].shape == (batch, 32, h4, w4)
+    torch.testing.assert_close(outs['geo'], outs['geo_full'][..., ::4, ::4])
+    assert [tuple(p.shape) for p in outs['sem_pyramid']
+            ] == [(batch, 64, _ceil_div(h4, 2**level), _ceil_div(w4, 2**level))
+                  for level in range(5)]
+    without = DfMFeatureNeck(pyramid_cfg=None)
+    with torch.no_grad():
+        assert 'sem_pyramid' not in without([img, *backbone(img)])
+
+
+def test_parameter_counts():
+    backbone, neck = DfMResNet(), DfMFeatureNeck()
+
+    def conv_norm(cin, cout, k):
+        return cin * cout * k * k + 2 * cout
+
+    def conv_bias(cin, cout, k):
+        return cin * cout * k * k + cout
+
+    pyramid = conv_bias(32, 64, 1) + conv_bias(64, 64,
+                                               3) + 4 * conv_bias(64, 64, 3)
+    expected = (
+        4 * conv_bias(128, 32, 1)  # SPP branches
+        + conv_norm(512, 64, 3) + conv_norm(64, 32, 3)  # U-Net up
+        + conv_norm(64, 64, 3) + conv_norm(3, 32, 3)  # U-Net skips
+        + conv_norm(32, 32, 3) + 32 * 32  # geometric feature
+        + conv_norm(512, 128, 3) + conv_norm(128, 32, 3)  # semantic
+        + pyramid)
+    n_backbone = sum(p.numel() for p in backbone.parameters())
+    n_neck = sum(p.numel() for p in neck.parameters())
+    n_pyramid = sum(p.numel() for p in neck.sem_pyramid.parameters())
+    print(f'params: DfMResNet {n_backbone}, DfMFeatureNeck {n_neck} '
+          f'(pyramid {n_pyramid}), total {n_backbone + n_neck}')
+    assert neck.concat_channels == 128 * 3 + 32 * 4
+    assert n_neck == expected and n_pyramid == pyramid
+    assert n_backbone + n_neck == 4006720 + 1192032
+
+
+@pytest.mark.parametrize('spp_cells,pyramid,width', [
+    ((64, 32), True, 65),
+    ((16, 8), False, 61),
+])
+def test_flip_equivariance_proves_centring(spp_cells, pyramid, width):
+    """Symmetric kernels: every output commutes with the flip
+    ``u -> W - 1 - u`` iff stride-s pixel j is centred on image pixel s*j
+    (W = 4m + 1, and stride-4 widths that the SPP cells and, with the
+    pyramid, the stride-2 convs tile symmetrically)."""
+    torch.manual_seed(0)
+    backbone = DfMResNet()
+    neck = DfMFeatureNeck(
+        spp_cells=spp_cells, **({} if pyramid else dict(pyramid_cfg=None)))
+    _symmetrize_and_randomize(backbone, neck)
+    backbone.eval()
+    neck.eval()
+    img = torch.randn(1, 3, 12, width)
+    with torch.no_grad():
+        outs = neck([img, *backbone(img)])
+        flipped = neck([img.flip(-1), *backbone(img.flip(-1))])
+    for key in ('geo', 'geo_full', 'sem'):
+        torch.testing.assert_close(
+            outs[key].flip(-1), flipped[key], atol=1e-5, rtol=1e-5)
+        assert outs[key].abs().mean() > 0.01
+    for level, (out, out_flip) in enumerate(
+            zip(outs.get('sem_pyramid', ()), flipped.get('sem_pyramid', ()))):
+        torch.testing.assert_close(
+            out.flip(-1), out_flip, atol=1e-5, rtol=1e-5)
+
+
+def _shift_equivariance_error(neck: DfMFeatureNeck) -> float:
+    """Max interior error of: shifting the image by 16 px (stage 1 by 8,
+    stride-4 maps by 4) shifts each stride-s output by 16 / s. W = 4m + 1,
+    so that the stride-2/4 sizes are 2n - 1 of the next coarser one."""
+    torch.manual_seed(0)
+    h, w, shift = 12, 253, 16
+    feats = [
+        torch.randn(1, c, _ceil_div(h, s), _ceil_div(w, s))
+        for c, s in zip(neck.in_channels, (1, 2, 4, 4, 4))
+    ]
+    shifted = [
+        torch.roll(f, shift // s, dims=-1)
+        for f, s in zip(feats, (1, 2, 4, 4, 4))
+    ]
+    with torch.no_grad():
+        outs, outs_shifted = neck(feats), neck(shifted)
+    pairs = [(outs['geo_full'], outs_shifted['geo_full'], 1),
+             (outs['geo'], outs_shifted['geo'], 4),
+             (outs['sem'], outs_shifted['sem'], 4)]
+    pairs += [(p, q, 4 * 2**level) for level, (p, q) in enumerate(
+        zip(outs['sem_pyramid'][:3], outs_shifted['sem_pyramid'][:3]))]
+    error = 0.0
+    for out, out_shifted, stride in pairs:
+        offset, margin = shift // stride, 64 // stride
+        interior = slice(margin, _ceil_div(w, stride) - margin)
+        shifted_back = out_shifted[..., offset:][..., interior]
+        error = max(error, (shifted_back - out[..., interior]).abs().max())
+    return float(error)
+
+
+def test_shift_equivariance_of_neck(monkeypatch):
+    """The neck resamples on the stride grid without any scale distortion
+    (SPP cells of 2 and 1 stride-4 pixels so the shift tiles them; BN in
+    eval mode, as GroupNorm's per-image statistics see the borders); a
+    naive ``F.interpolate(align_corners=False)`` upsampling fails it."""
+    neck = DfMFeatureNeck(spp_cells=(2, 1), norm_cfg=dict(type="BN"))
+    neck.eval()
+    assert _shift_equivariance_error(neck) < 1e-5
+
+    def naive(x, size):
+        return F.interpolate(
+            x, size=tuple(size), mode='bilinear', align_corners=False)
+
+    monkeypatch.setattr(feature_neck, 'upsample2x_aligned', naive)
+    assert _shift_equivariance_error(neck) > 1e-3
+
+
+def test_batch_invariance_eval():
+    torch.manual_seed(1)
+    backbone, neck = DfMResNet(), DfMFeatureNeck()
+    _symmetrize_and_randomize(backbone)
+    backbone.eval()
+    neck.eval()
+    img = torch.randn(3, 3, 16, 24)
+    with torch.no_grad():
+        batched = neck([img, *backbone(img)])
+        single = [
+            neck([img[i:i + 1], *backbone(img[i:i + 1])]) for i in range(3)
+        ]
+    for key in ('geo', 'geo_full', 'sem'):
+        torch.testing.assert_close(
+            batched[key],
+            torch.cat([s[key] for s in single]),
+            atol=1e-5,
+            rtol=1e-5)
+    for level, out in enumerate(batched['sem_pyramid']):
+        torch.testing.assert_close(
+            out,
+            torch.cat([s['sem_pyramid'][level] for s in single]),
+            atol=1e-5,
+            rtol=1e-5)
+
+
+def test_gradients_reach_every_parameter():
+    backbone, neck = _small_model()
+    backbone.train()
+    neck.train()
+    img = torch.randn(2, 3, 16, 24)
+    outs = neck([img, *backbone(img)])
+    loss = sum(outs[k].square().mean() for k in ('geo', 'geo_full', 'sem'))
+    loss = loss + sum(p.square().mean() for p in outs['sem_pyramid'])
+    loss.backward()
+    for name, param in neck.named_parameters():
+        assert param.grad is not None, name
+        assert torch.isfinite(param.grad).all(), name
+        assert param.grad.abs().sum() > 0, name
+    assert backbone.conv1.weight.grad.abs().sum() > 0
+
+
+def test_bad_inputs():
+    backbone, neck = DfMResNet(), DfMFeatureNeck()
+    img = torch.randn(1, 3, 32, 48)
+    with torch.no_grad():
+        feats = [img, *backbone(img)]
+    with pytest.raises(ValueError, match='expects 5 inputs'):
+        neck(feats[1:])
+    with pytest.raises(ValueError, match='feats\\[1\\] has shape'):
+        neck([img, feats[2], *feats[2:]])
+    with pytest.raises(ValueError, match='is not twice'):
+        neck([torch.randn(1, 3, 40, 48), *feats[1:]])
+    with pytest.raises(ValueError, match='share one stride-4 size'):
+        neck([*feats[:4], feats[4][..., :-1]])
+    with pytest.raises(ValueError, match='in_channels'):
+        DfMFeatureNeck(in_channels=(64, 128, 128, 128))
+    with pytest.raises(ValueError, match='pyramid_cfg.in_channels'):
+        DfMFeatureNeck(
+            pyramid_cfg=dict(
+                type='mmdet.FPN',
+                in_channels=[64],
+                out_channels=64,
+                num_outs=5))
+
+
+def _data_samples(h: int, w: int) -> list:
+    samples = []
+    for boxes, labels in (([[4., 4., 36., 28.],
+                            [30., 2., 62.,
+                             30.]], [0, 2]), ([[10., 6., 50., 30.]], [1])):
+        sample = DetDataSample(
+            metainfo=dict(
+                img_shape=(h, w), pad_shape=(h, w), batch_input_shape=(h, w)))
+        sample.gt_instances = InstanceData(
+            bboxes=torch.tensor(boxes), labels=torch.tensor(labels))
+        samples.append(sample)
+    return samples
+
+
+def test_atss_head_on_semantic_pyramid():
+    torch.manual_seed(0)
+    with DefaultScope.overwrite_default_scope('mmdet3d'):
+        head = MODELS.build(ATSS_HEAD)
+    head.init_weights()
+    # one square anchor per position, 32..512 px, centred on stride * j
+    priors = head.prior_generator.grid_priors([(2, 2)] * 5, device='cpu')
+    for stride, level in zip((4, 8, 16, 32, 64), priors):
+        sizes = level[:, 2:] - level[:, :2]
+        assert torch.all(sizes == 8 * stride)
+        centres = (level[:, :2] + level[:, 2:]) / 2
+        assert centres.tolist() == [[0, 0], [stride, 0], [0, stride],
+                                    [stride, stride]]
+    backbone, neck = _small_model()
+    img = torch.randn(2, 3, 32, 64)
+    outs = neck([img, *backbone(img)])
+    losses = head.loss(outs['sem_pyramid'], _data_samples(32, 64))
+    assert set(losses) == {'loss_cls', 'loss_bbox', 'loss_centerness'}
+    total = sum(sum(v) for v in losses.values())
+    assert torch.isfinite(total) and total > 0
+    # the two boxes of the first image are matched: box losses > 0
+    assert sum(losses['loss_bbox']) > 0
+    total.backward()
+    assert backbone.conv1.weight.grad.abs().sum() > 0
+    assert neck.sem_head[0].conv.weight.grad.abs().sum() > 0
+    assert neck.geo_head[0].conv.weight.grad is None  # not on this path
