@@ -1,8 +1,13 @@
 from .depth_bins import depth_bin_centers
+from .plane_sweep import (INVALID_SCORE, gray_feature_map, ncc_plane_sweep,
+                          patch_std)
+from .pose_estimation import (PoseEstimationError, estimate_cur2prev_pnp,
+                              lidar_depth_map)
 from .projection import (INVALID_GRID_VALUE, check_cam2img, grid_to_pixels,
                          pixel_transform, pixels_to_grid, project_points,
                          sweep_grid, unproject_pixels, warp_grid)
-from .rigid import check_rigid, relative_pose, rigid_inverse, rotation_angle_deg
+from .rigid import (check_rigid, relative_pose, rigid_inverse,
+                    rotation_angle_deg)
 
 __all__ = [
     'check_rigid', 'depth_bin_centers', 'relative_pose', 'rigid_inverse',
@@ -12,4 +17,8 @@ __all__ += [
     'INVALID_GRID_VALUE', 'check_cam2img', 'grid_to_pixels', 'pixel_transform',
     'pixels_to_grid', 'project_points', 'sweep_grid', 'unproject_pixels',
     'warp_grid'
+]
+__all__ += [
+    'INVALID_SCORE', 'PoseEstimationError', 'estimate_cur2prev_pnp',
+    'gray_feature_map', 'lidar_depth_map', 'ncc_plane_sweep', 'patch_std'
 ]

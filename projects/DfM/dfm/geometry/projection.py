@@ -203,7 +203,8 @@ def _normalize(xy_h: Tensor, z: Tensor, eps: float,
     if valid_uv_max is None:
         # both |x| and |y| within bounds: the contiguous (..., 2) bool pair
         # read as one int16 equals 0x0101 (cheaper than a reduction)
-        inside = (grid.abs() <= lim).view(torch.int16).squeeze(-1) == 0x0101
+        pair = (grid.abs() <= lim).contiguous()
+        inside = pair.view(torch.int16).squeeze(-1) == 0x0101
         valid = valid & inside
     else:
         src_h, src_w = src_hw

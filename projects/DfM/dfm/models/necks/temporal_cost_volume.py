@@ -1,0 +1,396 @@
+"""Temporal plane-sweep cost volume (DfM paper Sec. 4.2).
+
+For every current feature pixel and every candidate depth, the 3D point is
+reprojected into each preceding frame (``dfm.geometry.pixel_transform`` and
+``sweep_grid``, canonical space: the per-frame ``cam2img`` already carry the
+image augmentation, see ``docs/conventions.md``) and the preceding features
+are gathered there with one ``F.grid_sample`` over all samples, frames and
+depths.
+
+The stereo volume is ``concat(current features broadcast along D, warped
+preceding features)``. Its current half is constant along D, so
+:meth:`TemporalCostVolume.warp` returns the warped half alone and
+:class:`SplitConv3d` is a first 3D convolution that consumes the two halves
+without materializing the D-fold copy (exactly equal to a ``Conv3d`` over the
+concatenation).
+"""
+from typing import Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from mmdet3d.registry import MODELS
+from mmengine.model import BaseModule
+from torch import Tensor, nn
+
+from ...geometry import depth_bin_centers, pixel_transform, sweep_grid
+
+MatrixInput = Union[Tensor, Sequence]
+ShapeInput = Union[Sequence[int], Sequence[Sequence[int]]]
+
+
+def _stack_matrices(mats: MatrixInput, name: str, batch_size: int,
+                    num_mats: int, device: torch.device) -> Tensor:
+    """``(B, n, 4, 4)`` float64 tensor from a tensor or a per-sample list of
+    ``(n, 4, 4)`` arrays / lists of ``(4, 4)`` arrays."""
+    if isinstance(mats, Tensor):
+        out = mats
+    else:
+        if len(mats) != batch_size:
+            raise ValueError(f'{name}: expected {batch_size} per-sample '
+                             f'entries (batch size), got {len(mats)}')
+        out = torch.stack([
+            m.detach().double() if isinstance(m, Tensor) else torch.as_tensor(
+                np.asarray(m, dtype=np.float64)) for m in mats
+        ])
+    if tuple(out.shape) != (batch_size, num_mats, 4, 4):
+        raise ValueError(f'{name}: expected shape ({batch_size}, {num_mats}, '
+                         f'4, 4) (batch, frames), got {tuple(out.shape)}')
+    return out.to(device=device, dtype=torch.float64)
+
+
+@MODELS.register_module()
+class TemporalCostVolume(BaseModule):
+    """Plane-sweep cost volume between the current and preceding frames.
+
+    With ``N > 1`` preceding frames, the warped features are averaged over
+    the frames in which the point is valid (zero where it is valid in none)
+    and the validity mask is "valid in any frame".
+
+    Args:
+        depth_cfg: candidate depths ``dict(min, max, num_bins)`` in metres,
+            uniform centres from ``dfm.geometry.depth_bin_centers`` (the
+            function the depth head and depth targets use). The paper's
+            volume: ``dict(min=2.0, max=59.6, num_bins=72)``.
+        stride: image pixels per feature pixel (feature pixel ``j`` is
+            centred on image coordinate ``stride * j``).
+        eps: reprojected depths ``<= eps`` (behind the preceding camera) are
+            invalid.
+        init_cfg: mmengine init config (the module has no parameters).
+    """
+
+    def __init__(self,
+                 depth_cfg: dict = dict(min=2.0, max=59.6, num_bins=72),
+                 stride: int = 4,
+                 eps: float = 1e-6,
+                 init_cfg: Optional[dict] = None) -> None:
+        super().__init__(init_cfg=init_cfg)
+        if set(depth_cfg) != {'min', 'max', 'num_bins'}:
+            raise ValueError('depth_cfg: expected keys min, max, num_bins, '
+                             f'got {sorted(depth_cfg)}')
+        if int(stride) != stride or stride < 1:
+            raise ValueError(f'stride must be a positive integer, got '
+                             f'{stride}')
+        self.depth_cfg = dict(depth_cfg)
+        self.stride = int(stride)
+        self.eps = eps
+        self.register_buffer(
+            'depths',
+            depth_bin_centers(depth_cfg['min'], depth_cfg['max'],
+                              depth_cfg['num_bins']),
+            persistent=False)
+
+    @property
+    def num_depths(self) -> int:
+        """Number of candidate depths D."""
+        return self.depths.numel()
+
+    def forward(
+            self,
+            cur_feats: Tensor,
+            prev_feats: Tensor,
+            cam2img: MatrixInput,
+            cur2prev: MatrixInput,
+            img_shape: Optional[ShapeInput] = None) -> Tuple[Tensor, Tensor]:
+        """Stereo volume and its validity.
+
+        Args:
+            cur_feats: ``(B, C, h, w)`` current-frame features.
+            prev_feats: ``(B, N, C, h, w)`` preceding-frame features.
+            cam2img: ``(B, N+1, 4, 4)`` per-frame projections (frame 0 is the
+                current frame), a tensor or a per-sample list as the data
+                pipeline gives it.
+            cur2prev: ``(B, N, 4, 4)`` rigid current -> preceding camera
+                transforms, tensor or per-sample list.
+            img_shape: optional ``(H, W)`` of the un-padded image, one for
+                all samples or one per sample; reprojections outside it are
+                invalid. Defaults to the whole feature map.
+
+        Returns:
+            tuple: stereo volume ``(B, 2C, D, h, w)`` and validity
+            ``(B, D, h, w)`` bool.
+        """
+        self._check_cur_feats(cur_feats, prev_feats)
+        warped, valid = self.warp(prev_feats, cam2img, cur2prev, img_shape)
+        return self.concat_volume(cur_feats, warped), valid
+
+    def warp(self,
+             prev_feats: Tensor,
+             cam2img: MatrixInput,
+             cur2prev: MatrixInput,
+             img_shape: Optional[ShapeInput] = None) -> Tuple[Tensor, Tensor]:
+        """The warped half of the stereo volume, aggregated over frames.
+
+        The current half is ``cur_feats`` itself (constant along D): feed
+        ``(cur_feats, warped)`` to :class:`SplitConv3d` instead of building
+        the concatenation. Arguments as in :meth:`forward`.
+
+        Returns:
+            tuple: warped features ``(B, C, D, h, w)`` (exactly 0 where
+            invalid) and validity ``(B, D, h, w)`` bool.
+        """
+        warped, valid = self.warp_frames(prev_feats, cam2img, cur2prev,
+                                         img_shape)
+        if warped.shape[1] == 1:
+            return warped[:, 0], valid[:, 0]
+        count = valid.sum(dim=1)  # (B, D, h, w)
+        denom = count.clamp_min(1).to(warped.dtype).unsqueeze(1)
+        return warped.sum(dim=1) / denom, count > 0
+
+    def warp_frames(
+            self,
+            prev_feats: Tensor,
+            cam2img: MatrixInput,
+            cur2prev: MatrixInput,
+            img_shape: Optional[ShapeInput] = None) -> Tuple[Tensor, Tensor]:
+        """Warped features of every preceding frame, not aggregated.
+
+        Arguments as in :meth:`forward`.
+
+        Returns:
+            tuple: ``(B, N, C, D, h, w)`` warped features (exactly 0 where
+            invalid) and ``(B, N, D, h, w)`` bool validity.
+        """
+        if not isinstance(prev_feats, Tensor) or prev_feats.dim() != 5:
+            raise ValueError('prev_feats: expected a (B, N, C, h, w) tensor, '
+                             f'got {getattr(prev_feats, "shape", None)}')
+        batch, num_prev, channels, height, width = prev_feats.shape
+        if num_prev < 1:
+            raise ValueError('prev_feats: at least one preceding frame needed')
+        if height < 2 or width < 2:
+            raise ValueError('prev_feats: feature maps must be at least 2x2, '
+                             f'got {height}x{width}')
+        device = prev_feats.device
+        cam2img = _stack_matrices(cam2img, 'cam2img', batch, num_prev + 1,
+                                  device)
+        cur2prev = _stack_matrices(cur2prev, 'cur2prev', batch, num_prev,
+                                   device)
+        cur2prev_img = pixel_transform(cam2img[:, :1], cam2img[:, 1:],
+                                       cur2prev, self.stride)  # (B, N, 4, 4)
+        valid_uv_max = self._valid_uv_max(img_shape, batch, height, width,
+                                          device)
+        # the grid and the gather run in float32 (float64 for float64 feats)
+        sample_dtype = (
+            torch.float64
+            if prev_feats.dtype == torch.float64 else torch.float32)
+        grid, valid = sweep_grid(
+            cur2prev_img,
+            self.depths.to(sample_dtype), (height, width), (height, width),
+            eps=self.eps,
+            valid_uv_max=valid_uv_max)  # (B, N, D, h, w, 2), (B, N, D, h, w)
+        num_depths = self.num_depths
+        warped = F.grid_sample(
+            prev_feats.reshape(batch * num_prev, channels, height,
+                               width).to(sample_dtype),
+            grid.reshape(batch * num_prev, num_depths * height, width, 2),
+            mode='bilinear',
+            padding_mode='zeros',
+            align_corners=True)  # (B * N, C, D * h, w)
+        warped = warped.view(batch, num_prev, channels, num_depths, height,
+                             width).to(prev_feats.dtype)
+        return warped, valid
+
+    def mono_volume(self, cur_feats: Tensor) -> Tensor:
+        """Monocular volume: the current features along the D candidates.
+
+        Args:
+            cur_feats: ``(B, C, h, w)``.
+
+        Returns:
+            ``(B, C, D, h, w)`` broadcast view (no copy; a :class:`SplitConv3d`
+            with ``warp_channels=0`` consumes ``cur_feats`` directly).
+        """
+        if not isinstance(cur_feats, Tensor) or cur_feats.dim() != 4:
+            raise ValueError('cur_feats: expected a (B, C, h, w) tensor, got '
+                             f'{getattr(cur_feats, "shape", None)}')
+        batch, channels, height, width = cur_feats.shape
+        return cur_feats.unsqueeze(2).expand(batch, channels, self.num_depths,
+                                             height, width)
+
+    def concat_volume(self, cur_feats: Tensor, warped: Tensor) -> Tensor:
+        """``(B, 2C, D, h, w)`` concatenation of :meth:`mono_volume` and the
+        ``(B, C, D, h, w)`` warped features (materialized)."""
+        if warped.dim() != 5 or warped.shape[2] != self.num_depths:
+            raise ValueError(f'warped: expected (B, C, {self.num_depths}, h, '
+                             f'w), got {tuple(warped.shape)}')
+        return torch.cat([self.mono_volume(cur_feats), warped], dim=1)
+
+    @staticmethod
+    def _check_cur_feats(cur_feats: Tensor, prev_feats: Tensor) -> None:
+        if not isinstance(cur_feats, Tensor) or cur_feats.dim() != 4:
+            raise ValueError('cur_feats: expected a (B, C, h, w) tensor, got '
+                             f'{getattr(cur_feats, "shape", None)}')
+        if not isinstance(prev_feats, Tensor) or prev_feats.dim() != 5:
+            raise ValueError('prev_feats: expected a (B, N, C, h, w) tensor, '
+                             f'got {getattr(prev_feats, "shape", None)}')
+        cur_shape = tuple(cur_feats.shape)
+        prev_shape = tuple(prev_feats.shape[:1] + prev_feats.shape[2:])
+        if cur_shape != prev_shape:
+            raise ValueError(
+                f'cur_feats {cur_shape} and prev_feats '
+                f'{tuple(prev_feats.shape)} disagree: expected prev_feats '
+                '(B, N, C, h, w) with the (B, C, h, w) of cur_feats')
+
+    def _valid_uv_max(self, img_shape: Optional[ShapeInput], batch: int,
+                      height: int, width: int,
+                      device: torch.device) -> Optional[Tensor]:
+        """``(B, 1, 2)`` largest valid source ``(u, v)`` in feature
+        pixels, or None for the whole feature map."""
+        if img_shape is None:
+            return None
+        shapes = np.asarray(img_shape, dtype=np.float64)
+        if shapes.shape == (2, ):
+            shapes = np.broadcast_to(shapes, (batch, 2))
+        if shapes.shape != (batch, 2):
+            raise ValueError('img_shape: expected (H, W) or one (H, W) per '
+                             f'sample ({batch}), got shape {shapes.shape}')
+        limit = np.array([height, width], dtype=np.float64) * self.stride
+        if (shapes < 1).any() or (shapes > limit).any():
+            raise ValueError(
+                f'img_shape {shapes.tolist()}: each (H, W) must be >= 1 and '
+                f'covered by the {height}x{width} features at stride '
+                f'{self.stride} (at most {limit.tolist()})')
+        uv_max = np.minimum((shapes[:, ::-1] - 1) / self.stride,
+                            [width - 1, height - 1])
+        return torch.as_tensor(uv_max.copy(), device=device)[:, None]
+
+
+@MODELS.register_module()
+class SplitConv3d(nn.Module):
+    """3D convolution over ``concat(cur broadcast along D, warped)`` without
+    building the concatenation.
+
+    By linearity, ``conv3d(concat(cur_b, warped), W) = conv3d(cur_b, W_cur) +
+    conv3d(warped, W_warp)``. ``cur_b`` is constant along D, so at output
+    depth ``d`` its term is the 2D convolution of ``cur`` with ``W_cur``
+    summed over the depth taps that fall inside ``[0, D)``. With zero depth
+    padding those are all taps in the interior and fewer at the first/last
+    ``padding`` depths: one 2D convolution per distinct tap set (at most
+    ``2 * kd - 1``), broadcast-added to the warped term. The result equals
+    ``nn.Conv3d`` over the concatenation (same parameters, stored as
+    ``self.conv``, so checkpoints are interchangeable) up to float rounding.
+
+    Stride and dilation are 1; zero padding.
+
+    Args:
+        cur_channels: channels of the current (constant-along-D) part.
+        warp_channels: channels of the warped part (0: monocular volume).
+        out_channels: output channels.
+        kernel_size: int or ``(kd, kh, kw)``.
+        padding: int or ``(pd, ph, pw)``, each ``0 <= p < k``.
+        bias: whether to add a bias.
+    """
+
+    def __init__(self,
+                 cur_channels: int,
+                 warp_channels: int,
+                 out_channels: int,
+                 kernel_size: Union[int, Tuple[int, int, int]] = 3,
+                 padding: Union[int, Tuple[int, int, int]] = 1,
+                 bias: bool = True) -> None:
+        super().__init__()
+        if cur_channels < 1 or warp_channels < 0 or out_channels < 1:
+            raise ValueError(
+                'SplitConv3d: need cur_channels >= 1, warp_channels >= 0, '
+                f'out_channels >= 1, got {cur_channels}, {warp_channels}, '
+                f'{out_channels}')
+        kernel = nn.modules.utils._triple(kernel_size)
+        pad = nn.modules.utils._triple(padding)
+        if any(not 0 <= p < k for p, k in zip(pad, kernel)):
+            raise ValueError(f'SplitConv3d: padding {pad} must satisfy '
+                             f'0 <= p < k for kernel {kernel}')
+        self.cur_channels = cur_channels
+        self.warp_channels = warp_channels
+        self.conv = nn.Conv3d(
+            cur_channels + warp_channels,
+            out_channels,
+            kernel,
+            padding=pad,
+            bias=bias)
+
+    def forward(self,
+                cur: Tensor,
+                warped: Optional[Tensor] = None,
+                num_depths: Optional[int] = None) -> Tensor:
+        """
+        Args:
+            cur: ``(B, Cc, h, w)`` current features.
+            warped: ``(B, Cw, D, h, w)``; None iff ``warp_channels == 0``.
+            num_depths: D when ``warped`` is None.
+
+        Returns:
+            ``(B, out_channels, D', h', w')``, as ``self.conv`` on the
+            concatenation.
+        """
+        if cur.dim() != 4 or cur.shape[1] != self.cur_channels:
+            raise ValueError(f'cur: expected (B, {self.cur_channels}, h, w), '
+                             f'got {tuple(cur.shape)}')
+        if self.warp_channels == 0:
+            if warped is not None or num_depths is None or num_depths < 1:
+                raise ValueError('SplitConv3d with warp_channels=0: pass '
+                                 'warped=None and num_depths >= 1')
+        else:
+            expected = (cur.shape[0], self.warp_channels)
+            if (warped is None or warped.dim() != 5
+                    or tuple(warped.shape[:2]) != expected
+                    or warped.shape[-2:] != cur.shape[-2:]):
+                raise ValueError(
+                    f'warped: expected ({expected[0]}, {expected[1]}, D, '
+                    f'{cur.shape[2]}, {cur.shape[3]}), got '
+                    f'{None if warped is None else tuple(warped.shape)}')
+            num_depths = warped.shape[2]
+        weight, bias = self.conv.weight, self.conv.bias
+        kd, pd = self.conv.kernel_size[0], self.conv.padding[0]
+        out_depths = num_depths + 2 * pd - kd + 1
+        if out_depths < 1:
+            raise ValueError(f'num_depths {num_depths} is too small for '
+                             f'kernel depth {kd} with padding {pd}')
+        # depth taps [lo, hi] inside the input for each output depth; equal
+        # tap sets form contiguous runs of output depths
+        dep = torch.arange(out_depths)
+        taps = torch.stack([(pd - dep).clamp_min(0),
+                            (pd - dep + num_depths - 1).clamp_max(kd - 1)], 1)
+        runs, counts = torch.unique_consecutive(
+            taps, dim=0, return_counts=True)
+        tap_mask = ((torch.arange(kd) >= runs[:, :1]) &
+                    (torch.arange(kd) <= runs[:, 1:])).to(weight)  # (R, kd)
+        w_cur = torch.einsum('rk,oikhw->roihw', tap_mask,
+                             weight[:, :self.cur_channels])
+        num_runs, out_ch = w_cur.shape[:2]
+        # the bias goes to the convolution that covers every output voxel
+        terms = F.conv2d(
+            cur,
+            w_cur.reshape(num_runs * out_ch, *w_cur.shape[2:]),
+            bias=None
+            if warped is not None or bias is None else bias.repeat(num_runs),
+            padding=self.conv.padding[1:])
+        terms = terms.view(cur.shape[0], num_runs, out_ch, *terms.shape[-2:])
+        if warped is None:
+            out = terms.new_empty(cur.shape[0], out_ch, out_depths,
+                                  *terms.shape[-2:])
+        else:
+            out = F.conv3d(
+                warped,
+                weight[:, self.cur_channels:],
+                bias=bias,
+                padding=self.conv.padding)
+        start = 0
+        for run, count in enumerate(counts.tolist()):
+            piece = out[:, :, start:start + count]
+            term = terms[:, run].unsqueeze(2)
+            if warped is None:
+                piece.copy_(term.expand_as(piece))
+            else:
+                piece.add_(term)
+            start += count
+        return out

@@ -1,0 +1,227 @@
+"""Benchmark the temporal cost volume against the single-gather floor.
+
+At the paper's shape (C=32, D=72, h=80, w=312 features of a 320x1248 input,
+KITTI P2 bottom-cropped to 320 rows, a forward-motion pose) it prints, for
+each batch size, the median time of
+
+- ``floor``: one ``F.grid_sample`` producing the ``(B, C, D*h, w)`` warped
+  tensor from the same input and the same (precomputed) grid,
+- ``warp``: ``TemporalCostVolume.warp`` (grid + gather; the split output),
+- ``volume``: ``TemporalCostVolume.forward`` (the materialized 2C-channel
+  concatenation),
+- the backward passes of these three,
+- the first 3D layer: ``volume`` + ``Conv3d(64, 32, 3)`` versus
+  ``warp`` + ``SplitConv3d(32, 32, 32)`` (same weights, same output),
+
+and the peak memory of each: the peak resident set size above the resident
+size once the inputs exist, each measurement in a fresh subprocess (Linux:
+the peak ``VmHWM`` is reset through ``/proc/self/clear_refs``; where that is
+not possible, the increase of ``ru_maxrss`` is printed instead, which misses
+peaks below the process's earlier maximum).
+
+Usage:
+    python tools/benchmark_cost_volume.py [--batch-sizes 1 2] [--repeats 5]
+"""
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import torch
+import torch.nn.functional as F
+
+from dfm.geometry import pixel_transform, sweep_grid
+from dfm.models.necks import SplitConv3d, TemporalCostVolume
+
+CHANNELS, HEIGHT, WIDTH, STRIDE = 32, 80, 312, 4
+DEPTH_CFG = dict(min=2.0, max=59.6, num_bins=72)
+# KITTI P2 (training/calib/000008), image bottom-cropped from 375 to 320 rows
+P2 = [[7.215377e+02, 0.0, 6.095593e+02, 4.485728e+01],
+      [0.0, 7.215377e+02, 1.728540e+02 - 55.0, 2.163791e-01],
+      [0.0, 0.0, 1.0, 2.745884e-03], [0.0, 0.0, 0.0, 1.0]]
+MEASURES = ('floor', 'warp', 'volume', 'floor_backward', 'warp_backward',
+            'volume_backward', 'naive_conv', 'split_conv')
+
+
+def _forward_motion_pose() -> torch.Tensor:
+    """Current camera 1 m ahead of the preceding one, 0.5 deg of yaw."""
+    yaw = torch.tensor(0.5).deg2rad().double()
+    pose = torch.eye(4, dtype=torch.float64)
+    pose[0, 0] = pose[2, 2] = yaw.cos()
+    pose[0, 2], pose[2, 0] = yaw.sin(), -yaw.sin()
+    pose[:3, 3] = torch.tensor([0.02, 0.0, 1.0])
+    return pose
+
+
+def _proc_status_mb(field: str) -> float:
+    with open('/proc/self/status') as status:
+        for line in status:
+            if line.startswith(field + ':'):
+                return int(line.split()[1]) / 1024.0
+    raise KeyError(field)
+
+
+class PeakMemory:
+    """Peak resident memory (MB) above the current resident size."""
+
+    def __init__(self) -> None:
+        try:
+            with open('/proc/self/clear_refs', 'w') as refs:
+                refs.write('5')  # reset the peak (VmHWM) to the current RSS
+            self.method = 'VmHWM'
+            self.start = _proc_status_mb('VmRSS')
+        except OSError:
+            self.method = 'ru_maxrss'
+            self.start = self._maxrss_mb()
+
+    @staticmethod
+    def _maxrss_mb() -> float:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+    def peak_mb(self) -> float:
+        if self.method == 'VmHWM':
+            return _proc_status_mb('VmHWM') - self.start
+        return self._maxrss_mb() - self.start
+
+
+class Workload:
+    """Inputs and modules of one batch size; :meth:`run` times one
+    measurement (a backward row first runs its forward, untimed)."""
+
+    def __init__(self, batch: int) -> None:
+        torch.manual_seed(0)
+        self.cam2img = torch.tensor(
+            P2, dtype=torch.float64).expand(batch, 2, 4, 4)
+        self.cur2prev = _forward_motion_pose().expand(batch, 1, 4, 4)
+        self.neck = TemporalCostVolume(depth_cfg=DEPTH_CFG, stride=STRIDE)
+        self.cur = torch.randn(
+            batch, CHANNELS, HEIGHT, WIDTH, requires_grad=True)
+        self.prev = torch.randn(
+            batch, 1, CHANNELS, HEIGHT, WIDTH, requires_grad=True)
+        mat = pixel_transform(self.cam2img[:, :1], self.cam2img[:, 1:],
+                              self.cur2prev, STRIDE)
+        grid, _ = sweep_grid(mat[:, 0], self.neck.depths, (HEIGHT, WIDTH),
+                             (HEIGHT, WIDTH))
+        self.grid = grid.reshape(batch, -1, WIDTH, 2)
+        self.conv = torch.nn.Conv3d(2 * CHANNELS, CHANNELS, 3, padding=1)
+        self.split = SplitConv3d(CHANNELS, CHANNELS, CHANNELS)
+        self.split.conv.load_state_dict(self.conv.state_dict())
+
+    def forward(self, name: str) -> torch.Tensor:
+        args = (self.prev, self.cam2img, self.cur2prev)
+        if name == 'floor':
+            return F.grid_sample(
+                self.prev[:, 0],
+                self.grid,
+                mode='bilinear',
+                padding_mode='zeros',
+                align_corners=True)
+        if name == 'warp':
+            return self.neck.warp(*args)[0]
+        if name == 'volume':
+            return self.neck(self.cur, *args)[0]
+        if name == 'naive_conv':
+            return self.conv(self.neck(self.cur, *args)[0])
+        if name == 'split_conv':
+            return self.split(self.cur, self.neck.warp(*args)[0])
+        raise ValueError(f'unknown measurement {name}')
+
+    def run(self, name: str) -> float:
+        if name.endswith('_backward'):
+            out = self.forward(name[:-len('_backward')])
+            grad = torch.ones_like(out)
+            start = time.perf_counter()
+            out.backward(grad)
+        else:
+            with torch.no_grad():
+                start = time.perf_counter()
+                self.forward(name)
+        return time.perf_counter() - start
+
+
+def measure_memory(name: str, batch: int) -> dict:
+    """Peak memory of one run of ``name`` (call it in a fresh process)."""
+    work = Workload(batch)
+    memory = PeakMemory()
+    work.run(name)
+    return dict(peak_mb=memory.peak_mb(), method=memory.method)
+
+
+def measure_times(batch: int, repeats: int) -> dict:
+    """Median times. The measurements take turns in every round, so that
+    load changes on the machine affect them alike."""
+    work = Workload(batch)
+    times = {name: [] for name in MEASURES}
+    for repeat in range(repeats + 1):  # the first round warms up
+        for name in MEASURES:
+            elapsed = work.run(name)
+            if repeat:
+                times[name].append(elapsed)
+    return {name: statistics.median(t) for name, t in times.items()}
+
+
+def check_split_equals_naive(batch: int) -> tuple:
+    """Max abs difference of SplitConv3d and Conv3d on the concatenation,
+    and the valid fraction of the volume."""
+    work = Workload(batch)
+    with torch.no_grad():
+        warped, valid = work.neck.warp(work.prev, work.cam2img, work.cur2prev)
+        split = work.split(work.cur, warped)
+        naive = work.conv(work.neck.concat_volume(work.cur, warped))
+    return (split - naive).abs().max().item(), valid.float().mean().item()
+
+
+def _memory_in_subprocess(name: str, batch: int, threads: int) -> dict:
+    cmd = [
+        sys.executable, __file__, '--memory-of', name, '--batch-sizes',
+        str(batch), '--threads',
+        str(threads)
+    ]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--batch-sizes', type=int, nargs='+', default=[1, 2])
+    parser.add_argument('--repeats', type=int, default=5)
+    parser.add_argument('--threads', type=int, default=2)
+    parser.add_argument(
+        '--memory-of', choices=MEASURES, help='internal: one measurement')
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.memory_of:
+        print(json.dumps(measure_memory(args.memory_of, args.batch_sizes[0])))
+        return
+    print(f'torch {torch.__version__}, {args.threads} threads, median of '
+          f'{args.repeats} rounds after a warm-up round (the measurements '
+          f'take turns); features C={CHANNELS}, D={DEPTH_CFG["num_bins"]}, '
+          f'h={HEIGHT}, w={WIDTH} (stride {STRIDE}, 320x1248 input); peak '
+          'memory: resident peak above the inputs during one run, each in a '
+          'fresh subprocess (backward rows include their forward)')
+    for batch in args.batch_sizes:
+        diff, valid_frac = check_split_equals_naive(batch)
+        print(f'\nB={batch}: valid fraction {valid_frac:.3f}; '
+              f'max |SplitConv3d - Conv3d(concat)| = {diff:.2e}')
+        medians = measure_times(batch, args.repeats)
+        memory = {
+            name: _memory_in_subprocess(name, batch, args.threads)
+            for name in MEASURES
+        }
+        print(f'{"measure":<18}{"median s":>10}{"x floor":>10}'
+              f'{"peak MB":>10}  (memory via {memory["floor"]["method"]})')
+        for name in MEASURES:
+            base = 'floor_backward' if name.endswith('_backward') else 'floor'
+            print(f'{name:<18}{medians[name]:>10.3f}'
+                  f'{medians[name] / medians[base]:>10.2f}'
+                  f'{memory[name]["peak_mb"]:>10.0f}')
+        print('first 3D layer: split design '
+              f'{medians["naive_conv"] / medians["split_conv"]:.2f}x faster '
+              'than concat + Conv3d')
+
+
+if __name__ == '__main__':
+    main()
