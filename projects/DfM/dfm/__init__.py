@@ -3,7 +3,7 @@
 Importing this package registers its modules in mmdet3d's registries
 (``custom_imports = dict(imports=['dfm'])`` in a config).
 """
-from . import datasets, geometry  # noqa: F401,E402  (registers modules)
+from . import datasets, evaluation, geometry, models  # noqa: F401,E402
 from .utils.checkpoint import register_checkpoint_safe_globals
 
 register_checkpoint_safe_globals()

@@ -10,15 +10,10 @@ from .rigid import (check_rigid, relative_pose, rigid_inverse,
                     rotation_angle_deg)
 
 __all__ = [
-    'check_rigid', 'depth_bin_centers', 'relative_pose', 'rigid_inverse',
-    'rotation_angle_deg'
-]
-__all__ += [
-    'INVALID_GRID_VALUE', 'check_cam2img', 'grid_to_pixels', 'pixel_transform',
-    'pixels_to_grid', 'project_points', 'sweep_grid', 'unproject_pixels',
-    'warp_grid'
-]
-__all__ += [
-    'INVALID_SCORE', 'PoseEstimationError', 'estimate_cur2prev_pnp',
-    'gray_feature_map', 'lidar_depth_map', 'ncc_plane_sweep', 'patch_std'
+    'INVALID_GRID_VALUE', 'INVALID_SCORE', 'PoseEstimationError',
+    'check_cam2img', 'check_rigid', 'depth_bin_centers',
+    'estimate_cur2prev_pnp', 'gray_feature_map', 'grid_to_pixels',
+    'lidar_depth_map', 'ncc_plane_sweep', 'patch_std', 'pixel_transform',
+    'pixels_to_grid', 'project_points', 'relative_pose', 'rigid_inverse',
+    'rotation_angle_deg', 'sweep_grid', 'unproject_pixels', 'warp_grid'
 ]
