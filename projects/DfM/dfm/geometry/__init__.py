@@ -1,8 +1,8 @@
 from .depth_bins import depth_bin_centers
+from .depth_map import lidar_depth_map, points_to_depth_map
 from .plane_sweep import (INVALID_SCORE, gray_feature_map, ncc_plane_sweep,
                           patch_std)
-from .pose_estimation import (PoseEstimationError, estimate_cur2prev_pnp,
-                              lidar_depth_map)
+from .pose_estimation import PoseEstimationError, estimate_cur2prev_pnp
 from .projection import (INVALID_GRID_VALUE, check_cam2img, grid_to_pixels,
                          pixel_transform, pixels_to_grid, project_points,
                          sweep_grid, unproject_pixels, warp_grid)
@@ -14,6 +14,7 @@ __all__ = [
     'check_cam2img', 'check_rigid', 'depth_bin_centers',
     'estimate_cur2prev_pnp', 'gray_feature_map', 'grid_to_pixels',
     'lidar_depth_map', 'ncc_plane_sweep', 'patch_std', 'pixel_transform',
-    'pixels_to_grid', 'project_points', 'relative_pose', 'rigid_inverse',
-    'rotation_angle_deg', 'sweep_grid', 'unproject_pixels', 'warp_grid'
+    'pixels_to_grid', 'points_to_depth_map', 'project_points', 'relative_pose',
+    'rigid_inverse', 'rotation_angle_deg', 'sweep_grid', 'unproject_pixels',
+    'warp_grid'
 ]

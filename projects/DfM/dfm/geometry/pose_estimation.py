@@ -10,16 +10,16 @@ are a few pixels off at full resolution (``../shared/data/README.md``); this
 re-estimate makes a classical plane sweep find the LiDAR depth far more
 often (``tests/test_geometry/test_real_pair_sweep.py``).
 
-:func:`lidar_depth_map` rasterizes LiDAR points into the z-buffered depth
-map it consumes, at image or feature-map resolution.
+:func:`dfm.geometry.lidar_depth_map` rasterizes LiDAR points into the
+z-buffered depth map it consumes, at image or feature-map resolution.
 """
-from typing import Dict, Optional, Sequence, Tuple, Union
+from typing import Dict, Optional, Tuple, Union
 
 import cv2
 import numpy as np
 import torch
 
-from .projection import check_cam2img, project_points, unproject_pixels
+from .projection import check_cam2img, unproject_pixels
 from .rigid import check_rigid
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
@@ -39,50 +39,6 @@ def _as_float64(mat: ArrayLike, name: str, shape: Tuple[int, ...]):
     if not np.isfinite(arr).all():
         raise ValueError(f'{name}: contains non-finite values')
     return arr
-
-
-def lidar_depth_map(points: ArrayLike,
-                    lidar2img: ArrayLike,
-                    img_hw: Sequence[int],
-                    stride: int = 1,
-                    min_depth: float = 1e-3) -> np.ndarray:
-    """Z-buffered sparse depth map of LiDAR points (the nearest point wins).
-
-    A point projecting to image pixel ``(u, v)`` lands on the stride-``s``
-    grid cell whose centre (image coordinate ``s * j``) is nearest, i.e.
-    ``j = round(u / s)``; the grid has ``ceil(H / s) x ceil(W / s)`` cells.
-
-    Args:
-        points: ``(P, 3+)`` points in the LiDAR frame (first three columns).
-        lidar2img: ``(4, 4)`` projection to homogeneous pixels
-            ``(u*d, v*d, d, 1)``, e.g. ``P2 @ R0_rect @ Tr_velo_to_cam``.
-        img_hw: ``(H, W)`` of the image.
-        stride: grid stride ``s`` (1: image pixels).
-        min_depth: points with depth ``<= min_depth`` are dropped.
-
-    Returns:
-        ``(ceil(H / s), ceil(W / s))`` float32 depth (third coordinate of
-        ``lidar2img @ X``), 0 where no point lands.
-    """
-    pts = torch.as_tensor(np.asarray(points), dtype=torch.float64)
-    if pts.dim() != 2 or pts.shape[1] < 3:
-        raise ValueError(f'points: expected (P, 3+), got {tuple(pts.shape)}')
-    proj = torch.from_numpy(_as_float64(lidar2img, 'lidar2img', (4, 4)))
-    if len(img_hw) != 2 or min(img_hw) < 1:
-        raise ValueError(f'img_hw: expected (H, W) >= 1, got {img_hw}')
-    if int(stride) != stride or stride < 1:
-        raise ValueError(f'stride must be a positive integer, got {stride}')
-    height = -(-int(img_hw[0]) // stride)
-    width = -(-int(img_hw[1]) // stride)
-    uv, depth = project_points(pts[:, :3], proj)
-    cell = torch.floor(uv / stride + 0.5).long()
-    keep = ((depth > min_depth) & (cell[:, 0] >= 0) & (cell[:, 0] < width)
-            & (cell[:, 1] >= 0) & (cell[:, 1] < height))
-    flat = cell[keep, 1] * width + cell[keep, 0]
-    depth_map = torch.zeros(height * width, dtype=torch.float64)
-    depth_map.scatter_reduce_(
-        0, flat, depth[keep], reduce='amin', include_self=False)
-    return depth_map.reshape(height, width).float().numpy()
 
 
 def _to_gray_uint8(img: np.ndarray, name: str) -> np.ndarray:

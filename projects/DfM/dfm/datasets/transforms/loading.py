@@ -12,6 +12,8 @@ from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 from mmengine import fileio
 
+from ...geometry.depth_map import points_to_depth_map
+
 __all__ = [
     'LoadMultiFrameImages', 'PointsToDepthMap', 'points_to_depth_map',
     'boxes_to_mask'
@@ -94,74 +96,6 @@ class LoadMultiFrameImages(BaseTransform):
                 f"color_type='{self.color_type}', "
                 f"imdecode_backend='{self.imdecode_backend}', "
                 f'backend_args={self.backend_args})')
-
-
-def _in_image(uv: np.ndarray, img_shape: Tuple[int, int]) -> np.ndarray:
-    """Whether pixel coordinates ``(P, 2)`` fall in an image spanning
-    ``[-0.5, W - 0.5) x [-0.5, H - 0.5)`` (pixel centres at integers)."""
-    return ((uv[:, 0] >= -0.5) & (uv[:, 0] < img_shape[1] - 0.5) &
-            (uv[:, 1] >= -0.5) & (uv[:, 1] < img_shape[0] - 0.5))
-
-
-def points_to_depth_map(
-        points: np.ndarray,
-        lidar2img: np.ndarray,
-        img_shape: Tuple[int, int],
-        min_depth: float = 1e-3,
-        img_aug_mat: Optional[np.ndarray] = None,
-        ori_shape: Optional[Tuple[int, int]] = None) -> np.ndarray:
-    """Rasterize points into a sparse, z-buffered depth map.
-
-    Each point lands on the pixel whose centre is nearest to its projection
-    (pixel centres at integer coordinates); where several points land on
-    one pixel the nearest wins.
-
-    Args:
-        points: ``(P, 3+)`` points (the first three columns are used).
-        lidar2img: ``(4, 4)`` projection of the points' frame to
-            homogeneous pixels ``(u*d, v*d, d, 1)``.
-        img_shape: ``(H, W)``.
-        min_depth: points with depth ``d <= min_depth`` (behind or at the
-            camera) are dropped.
-        img_aug_mat: ``(3, 3)`` original -> augmented pixel map that
-            ``lidar2img`` includes; with ``ori_shape``, points outside the
-            original image (e.g. landing in padding after a flip) are
-            dropped too.
-        ori_shape: ``(H0, W0)`` of the original image.
-
-    Returns:
-        ``(H, W)`` float32 depth ``d`` (third coordinate of
-        ``lidar2img @ X``), 0 where no point lands.
-    """
-    points = np.asarray(points)
-    lidar2img = np.asarray(lidar2img, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f'points: expected (P, 3+), got {points.shape}')
-    if lidar2img.shape != (4, 4):
-        raise ValueError(f'lidar2img: expected (4, 4), got {lidar2img.shape}')
-    height, width = int(img_shape[0]), int(img_shape[1])
-    xyz = points[:, :3].astype(np.float64)
-    proj = xyz @ lidar2img[:3, :3].T + lidar2img[:3, 3]
-    depth = proj[:, 2]
-    front = depth > min_depth
-    uv = proj[front, :2] / depth[front, None]
-    depth = depth[front]
-    inside = _in_image(uv, (height, width))
-    if img_aug_mat is not None and ori_shape is not None:
-        aug2ori = np.linalg.inv(np.asarray(img_aug_mat, dtype=np.float64))
-        inside &= _in_image(uv @ aug2ori[:2, :2].T + aug2ori[:2, 2], ori_shape)
-    u = np.floor(uv[:, 0] + 0.5)
-    v = np.floor(uv[:, 1] + 0.5)
-    flat = (v[inside] * width + u[inside]).astype(np.int64)
-    depth = depth[inside]
-    depth_map = np.zeros(height * width, dtype=np.float32)
-    if flat.size:
-        order = np.lexsort((depth, flat))
-        flat, depth = flat[order], depth[order]
-        first = np.ones(flat.size, dtype=bool)
-        first[1:] = flat[1:] != flat[:-1]
-        depth_map[flat[first]] = depth[first]
-    return depth_map.reshape(height, width)
 
 
 def boxes_to_mask(boxes: np.ndarray, img_shape: Tuple[int, int]) -> np.ndarray:
