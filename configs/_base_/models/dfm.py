@@ -1,0 +1,215 @@
+# DfM (ECCV 2022) on KITTI: the paper's architecture (§4, appendix "Network
+# Architecture"). Frames: docs/conventions.md; the BEV frame (x forward, y
+# left, z up) is dfm.models.lifting.voxel_lifting.BEV2CAM.
+custom_imports = dict(imports=['dfm'], allow_failed_imports=False)
+
+class_names = ['Pedestrian', 'Cyclist', 'Car']
+# depth: 288 bins of 0.2 m over [2, 59.6]; the volumes use 288 / 4 = 72
+depth_range = (2.0, 59.6)
+num_coarse_bins = 72
+num_depth_bins = 288
+# BEV frame: depth (x) [2, 59.6], width (y) +-30.4, height (z) cam y [-1, 3]
+point_cloud_range = [2.0, -30.4, -3.0, 59.6, 30.4, 1.0]
+voxel_size = [0.2, 0.2, 0.2]
+# anchors sit on the ground: the KITTI camera is ~1.65 m above it (cam
+# y = +1.65), i.e. BEV z = -1.65, the anchors' bottom (the coder adds h / 2)
+ground_z = -1.65
+# GroupNorm (batch-size free, works on CPU and in CPU-distributed runs) for
+# everything after the backbone; the backbone keeps BN to match ImageNet
+# ResNet checkpoints (use SyncBN on multi-GPU, GN for CPU-distributed runs)
+norm_cfg = dict(type='GN', num_groups=32, requires_grad=True)
+norm_cfg_3d = dict(type='GN', num_groups=8, requires_grad=True)
+backbone_norm_cfg = dict(type='BN', requires_grad=True)
+
+model = dict(
+    type='DfMDetector',
+    data_preprocessor=dict(
+        type='Det3DDataPreprocessor',
+        mean=[123.675, 116.28, 103.53],
+        std=[58.395, 57.12, 57.375],
+        bgr_to_rgb=True,
+        pad_size_divisor=32),
+    backbone=dict(
+        type='DfMResNet',
+        depth=34,
+        stage_channels=(64, 128, 128, 128),
+        strides=(1, 2, 1, 1),
+        dilations=(1, 1, 2, 4),
+        norm_cfg=backbone_norm_cfg,
+        # add dict(type='Pretrained', checkpoint=LOCAL_PATH) for ImageNet
+        # weights (local files only; nothing is downloaded)
+        init_cfg=None),
+    neck=dict(
+        type='DfMFeatureNeck',
+        in_channels=(3, 64, 128, 128, 128),
+        spp_channels=32,
+        up_channels=(64, 32),
+        geo_channels=(32, 32),
+        sem_channels=(128, 32),
+        pyramid_cfg=dict(
+            type='mmdet.FPN',
+            out_channels=64,
+            num_outs=5,
+            start_level=0,
+            add_extra_convs='on_output'),
+        norm_cfg=norm_cfg),
+    cost_volume=dict(
+        type='TemporalCostVolume',
+        depth_cfg=dict(
+            min=depth_range[0], max=depth_range[1], num_bins=num_coarse_bins),
+        stride=4),
+    aggregation=dict(
+        type='DfMDualPathAggregation',
+        mono_path=dict(
+            in_channels=32,
+            num_bins=num_coarse_bins,
+            mid_channels=32,
+            out_channels=32,
+            const_channels=32,
+            depth_embedding=True,
+            norm_cfg=norm_cfg_3d),
+        stereo_path=dict(
+            in_channels=64,
+            num_bins=num_coarse_bins,
+            mid_channels=32,
+            out_channels=32,
+            const_channels=32,
+            norm_cfg=norm_cfg_3d)),
+    fusion=dict(
+        type='MonoStereoFusion',
+        in_channels=32,
+        num_bins=num_coarse_bins,
+        fusion_type='point_wise',
+        mode='fused'),
+    depth_head=dict(
+        type='DfMDepthHead',
+        in_channels=32,
+        depth_range=depth_range,
+        num_coarse_bins=num_coarse_bins,
+        num_bins=num_depth_bins,
+        feat_stride=4,
+        out_stride=1,
+        loss_depth=dict(
+            type='DfMDepthLoss',
+            depth_range=depth_range,
+            num_bins=num_depth_bins,
+            gamma=2.0,
+            fg_weight=5.0,
+            bg_weight=1.0,
+            loss_weight=1.0)),
+    voxel_lifting=dict(
+        type='StereoVolumeToVoxel',
+        point_cloud_range=point_cloud_range,
+        voxel_size=voxel_size,
+        depth_range=depth_range,
+        stride=4),
+    # 32 (semantic x depth) + 32 (stereo feature) channels; 20 height cells
+    voxel_to_bev=dict(
+        type='VoxelToBEV',
+        in_channels=64,
+        mid_channels=32,
+        num_height=20,
+        height_stride=2,
+        norm_cfg=norm_cfg_3d),
+    bev_backbone=dict(
+        type='BEVHourglass', in_channels=320, channels=64, norm_cfg=norm_cfg),
+    bbox_head=dict(
+        type='DfMAnchor3DHead',
+        num_classes=3,
+        in_channels=64,
+        feat_channels=64,
+        stacked_convs=2,
+        pred_kernel_size=3,
+        norm_cfg=norm_cfg,
+        use_direction_classifier=True,
+        assign_per_class=True,
+        anchor_generator=dict(
+            type='AlignedAnchor3DRangeGenerator',
+            ranges=[[2.0, -30.4, ground_z, 59.6, 30.4, ground_z]] * 3,
+            # [l, w, h] of Pedestrian, Cyclist, Car
+            sizes=[[0.8, 0.6, 1.73], [1.76, 0.6, 1.73], [3.9, 1.6, 1.56]],
+            rotations=[0, 1.57],
+            reshape_out=False),
+        diff_rad_by_sin=True,
+        bbox_coder=dict(type='DeltaXYZWLHRBBoxCoder'),
+        loss_cls=dict(
+            type='mmdet.FocalLoss',
+            use_sigmoid=True,
+            gamma=2.0,
+            alpha=0.25,
+            loss_weight=1.0),
+        loss_bbox=dict(
+            type='mmdet.SmoothL1Loss', beta=1.0 / 9.0, loss_weight=0.5),
+        loss_dir=dict(
+            type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=0.2),
+        loss_iou=dict(type='DfMRotatedIoU3DLoss', loss_weight=1.0)),
+    aux_2d_head=dict(
+        type='mmdet.ATSSHead',
+        num_classes=3,
+        in_channels=64,
+        feat_channels=64,
+        stacked_convs=2,
+        norm_cfg=norm_cfg,
+        # one anchor per position, 8 * stride = 32 ... 512 pixels
+        anchor_generator=dict(
+            type='mmdet.AnchorGenerator',
+            ratios=[1.0],
+            octave_base_scale=8,
+            scales_per_octave=1,
+            strides=[4, 8, 16, 32, 64]),
+        bbox_coder=dict(
+            type='mmdet.DeltaXYWHBBoxCoder',
+            target_means=[0.0, 0.0, 0.0, 0.0],
+            target_stds=[0.1, 0.1, 0.2, 0.2]),
+        loss_cls=dict(
+            type='mmdet.FocalLoss',
+            use_sigmoid=True,
+            gamma=2.0,
+            alpha=0.25,
+            loss_weight=1.0),
+        loss_bbox=dict(type='mmdet.GIoULoss', loss_weight=2.0),
+        loss_centerness=dict(
+            type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=1.0),
+        train_cfg=dict(
+            assigner=dict(
+                type='mmdet.ATSSAssigner',
+                topk=9,
+                iou_calculator=dict(type='mmdet.BboxOverlaps2D')),
+            allowed_border=-1,
+            pos_weight=-1,
+            debug=False)),
+    train_cfg=dict(
+        assigner=[
+            dict(  # Pedestrian
+                type='Max3DIoUAssigner',
+                iou_calculator=dict(type='BboxOverlapsNearest3D'),
+                pos_iou_thr=0.5,
+                neg_iou_thr=0.35,
+                min_pos_iou=0.35,
+                ignore_iof_thr=-1),
+            dict(  # Cyclist
+                type='Max3DIoUAssigner',
+                iou_calculator=dict(type='BboxOverlapsNearest3D'),
+                pos_iou_thr=0.5,
+                neg_iou_thr=0.35,
+                min_pos_iou=0.35,
+                ignore_iof_thr=-1),
+            dict(  # Car
+                type='Max3DIoUAssigner',
+                iou_calculator=dict(type='BboxOverlapsNearest3D'),
+                pos_iou_thr=0.6,
+                neg_iou_thr=0.45,
+                min_pos_iou=0.45,
+                ignore_iof_thr=-1),
+        ],
+        allowed_border=0,
+        pos_weight=-1,
+        debug=False),
+    test_cfg=dict(
+        use_rotate_nms=True,
+        nms_across_levels=False,
+        nms_thr=0.25,
+        score_thr=0.1,
+        min_bbox_size=0,
+        nms_pre=1000,
+        max_num=50))

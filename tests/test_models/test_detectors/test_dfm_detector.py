@@ -1,0 +1,362 @@
+"""DfMDetector end to end on real pipeline samples of a synthetic KITTI tree:
+shapes, losses and their gradients, batch invariance, static camera and
+unknown poses, an overfit run, the single-path modes and the paper config."""
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from mmdet3d.registry import MODELS
+from mmdet3d.structures import CameraInstance3DBoxes, LiDARInstance3DBoxes
+from mmengine.config import Config
+
+from dfm.evaluation import DfMDepthMetric
+from dfm.models.detectors import num_parameters
+
+PAPER_CONFIG = (
+    Path(__file__).resolve().parents[3] / 'configs' / '_base_' / 'models' /
+    'dfm.py')
+
+LOSS_KEYS = {
+    'loss_depth', 'loss_cls', 'loss_bbox', 'loss_dir', 'loss_iou',
+    'loss_cls_2d', 'loss_bbox_2d', 'loss_centerness_2d'
+}
+
+
+def build(cfg: Config, **overrides):
+    cfg = copy.deepcopy(cfg)
+    cfg.model.update(overrides)
+    torch.manual_seed(0)
+    model = MODELS.build(cfg.model)
+    model.init_weights()
+    return model
+
+
+def total_loss(losses: dict) -> torch.Tensor:
+    return sum(
+        sum(v) if isinstance(v, (list, tuple)) else v for v in losses.values())
+
+
+def scalar(value) -> torch.Tensor:
+    return sum(value) if isinstance(value, (list, tuple)) else value
+
+
+def test_tensor_mode_shapes(tiny_cfg, packed_samples, make_batch):
+    model = build(tiny_cfg).eval()
+    batch = make_batch(model,
+                       [packed_samples['plain'], packed_samples['flipped']])
+    assert tuple(batch['inputs']['imgs'].shape) == (2, 2, 3, 64, 256)
+    with torch.no_grad():
+        out = model(**batch, mode='tensor')
+        feats = model.extract_feat(batch['inputs'], batch['data_samples'])
+    # feature stride 4: 16 x 64; BEV cells of 0.8 m: 72 (x) by 76 (y)
+    assert tuple(out['depth_logits'].shape) == (2, 16, 16, 64)
+    weight = out['fusion_weight']
+    assert tuple(weight.shape) == (2, 16, 16, 64)
+    assert bool(((weight >= 0) & (weight <= 1)).all())
+    num_anchors = 3 * 2  # classes x rotations
+    assert tuple(out['cls_scores'][0].shape) == (2, num_anchors * 3, 76, 72)
+    assert tuple(out['bbox_preds'][0].shape) == (2, num_anchors * 7, 76, 72)
+    assert tuple(out['dir_cls_preds'][0].shape) == (2, num_anchors * 2, 76, 72)
+    cls_2d, box_2d, centerness = out['outs_2d']
+    assert [tuple(c.shape) for c in cls_2d] == [(2, 3, 16, 64), (2, 3, 8, 32),
+                                                (2, 3, 4, 16), (2, 3, 2, 8),
+                                                (2, 3, 1, 4)]
+    assert [tuple(b.shape[1:2]) for b in box_2d] == [(4, )] * 5
+    assert len(centerness) == 5
+    for name in ('p_mono', 'p_stereo'):
+        assert tuple(feats[name].shape) == (2, 8, 16, 16, 64)
+    assert tuple(feats['bev'].shape) == (2, 16, 76, 72)
+    assert all(
+        torch.isfinite(t).all()
+        for t in (out['depth_logits'], out['cls_scores'][0],
+                  out['bbox_preds'][0]))
+
+
+def test_loss_and_gradients_through_both_paths(tiny_cfg, packed_samples,
+                                               make_batch):
+    model = build(tiny_cfg).train()
+    batch = make_batch(model, [packed_samples['plain']], training=True)
+    losses = model(**batch, mode='loss')
+    assert set(losses) == LOSS_KEYS
+    for name, value in losses.items():
+        assert torch.isfinite(scalar(value)), name
+    # the synthetic sample has a car and a cyclist: positives exist
+    for name in ('loss_bbox', 'loss_iou', 'loss_dir', 'loss_bbox_2d'):
+        assert float(scalar(losses[name])) > 0, name
+    total_loss(losses).backward()
+    without_grad = [
+        n for n, p in model.named_parameters()
+        if p.requires_grad and p.grad is None
+    ]
+    assert without_grad == []  # DDP without find_unused_parameters
+    for name in ('backbone.conv1.weight',
+                 'aggregation.mono_path.stem.conv.weight',
+                 'aggregation.mono_path.stem.depth_embedding',
+                 'aggregation.stereo_path.stem.conv.weight',
+                 'fusion.phi.weight', 'bbox_head.conv_cls.weight',
+                 'aux_2d_head.atss_cls.weight'):
+        grad = model.get_parameter(name).grad
+        assert torch.isfinite(grad).all() and grad.abs().sum() > 0, name
+
+    # each path on its own carries gradient to the shared backbone; only the
+    # stereo path sees the preceding frame
+    model.zero_grad()
+    inputs = dict(batch['inputs'])
+    imgs = inputs['imgs'].clone().requires_grad_(True)
+    inputs['imgs'] = imgs
+    feats = model.extract_feat(inputs, batch['data_samples'])
+    stem = model.backbone.conv1.weight
+    for name, sees_prev in (('p_mono', False), ('p_stereo', True)):
+        grad_stem, grad_img = torch.autograd.grad(
+            feats[name].square().mean(), (stem, imgs), retain_graph=True)
+        assert grad_stem.abs().sum() > 0, name
+        assert grad_img[:, 0].abs().sum() > 0, name
+        assert bool(grad_img[:, 1].abs().sum() > 0) == sees_prev, name
+
+
+def test_predict_is_batch_invariant(tiny_cfg, packed_samples, make_batch):
+    """Two differently augmented samples (one flipped: mirrored cam2img,
+    cur2prev and boxes) predicted together equal each predicted alone."""
+    model = build(tiny_cfg).eval()
+    model.bbox_head.test_cfg.update(score_thr=0.0, max_num=10, nms_pre=100)
+    names = ('plain', 'flipped')
+    with torch.no_grad():
+        pair = model(
+            **make_batch(model, [packed_samples[n] for n in names]),
+            mode='predict')
+        alone = [
+            model(**make_batch(model, [packed_samples[n]]), mode='predict')[0]
+            for n in names
+        ]
+    for together, single in zip(pair, alone):
+        torch.testing.assert_close(
+            together.pred_depth_map,
+            single.pred_depth_map,
+            atol=1e-3,
+            rtol=1e-4)
+        torch.testing.assert_close(
+            together.pred_fusion_weight,
+            single.pred_fusion_weight,
+            atol=1e-5,
+            rtol=1e-4)
+        a, b = together.pred_instances_3d, single.pred_instances_3d
+        assert len(a.scores_3d) == len(b.scores_3d) == 10
+        torch.testing.assert_close(
+            a.scores_3d, b.scores_3d, atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(
+            a.bboxes_3d.tensor, b.bboxes_3d.tensor, atol=1e-3, rtol=1e-4)
+    # the two samples really differ
+    assert not torch.allclose(pair[0].pred_depth_map, pair[1].pred_depth_map)
+
+    # output format: KittiMetric's camera boxes, depth metric fields
+    sample = pair[0]
+    assert isinstance(sample.pred_instances_3d.bboxes_3d,
+                      CameraInstance3DBoxes)
+    assert sample.pred_instances_3d.labels_3d.dtype == torch.long
+    assert tuple(sample.pred_depth_map.shape) == (64, 256)
+    depth = sample.pred_depth_map
+    assert bool(((depth >= 2.0) & (depth <= 59.6)).all())
+    assert tuple(sample.pred_fusion_weight.shape) == (16, 64)
+    metric = DfMDepthMetric()
+    metric.process({}, [s.to_dict() for s in pair])
+    result = metric.compute_metrics(metric.results)
+    in_range = [(s.gt_depth_map >= 2.0) & (s.gt_depth_map <= 59.6)
+                for s in pair]
+    assert result['all_num_pixels'] == int(sum(m.sum() for m in in_range))
+    assert np.isfinite(result['all_median_err'])
+
+
+def static_and_unknown_pose(packed: dict) -> list:
+    """The sample as a static camera (the current image standing in, the
+    identity motion) and with an unknown pose (identity placeholder)."""
+    static = copy.deepcopy(packed)
+    static['inputs']['img'][1] = static['inputs']['img'][0]
+    static['data_samples'].set_metainfo(
+        dict(
+            cur2prev=np.eye(4)[None],
+            static_camera=True,
+            frame_offsets=[0],
+            pose_valid=np.ones(1, bool)))
+    unknown = copy.deepcopy(packed)
+    unknown['data_samples'].set_metainfo(
+        dict(cur2prev=np.eye(4)[None], pose_valid=np.zeros(1, bool)))
+    return [static, unknown]
+
+
+def test_static_camera_and_unknown_pose(tiny_cfg, packed_samples, make_batch):
+    model = build(tiny_cfg).train()
+    samples = static_and_unknown_pose(packed_samples['plain'])
+    batch = make_batch(model, samples, training=True)
+
+    # what the stereo path receives: static camera -> the current features
+    # at every depth; unknown pose -> zeros (no depth signal either way)
+    geometry = model._batch_geometry(batch['data_samples'], 2,
+                                     torch.device('cpu'))
+    geo = torch.randn(2, 1, 8, 16, 64)
+    warped = model._stereo_warp(geo, geometry)
+    assert tuple(warped.shape) == (2, 8, 16, 16, 64)
+    torch.testing.assert_close(
+        warped[0],
+        geo[0, 0, :, None].expand(-1, 16, -1, -1),
+        atol=1e-4,
+        rtol=1e-4)
+    assert not warped[1].any()
+
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    for _ in range(2):
+        losses = model(**batch, mode='loss')
+        for name, value in losses.items():
+            assert torch.isfinite(scalar(value)), name
+        optimizer.zero_grad()
+        total_loss(losses).backward()
+        assert all(
+            torch.isfinite(p.grad).all() for p in model.parameters()
+            if p.grad is not None)
+        optimizer.step()
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_sample_without_objects(tiny_cfg, packed_samples, make_batch):
+    """A scene without (cared-for) objects: box losses are exactly zero and
+    still backpropagate; the depth loss is unaffected."""
+    empty = copy.deepcopy(packed_samples['plain'])
+    gt = empty['data_samples'].gt_instances_3d
+    empty['data_samples'].gt_instances_3d = gt[gt.labels_3d < 0]
+    model = build(tiny_cfg).train()
+    losses = model(**make_batch(model, [empty], training=True), mode='loss')
+    for name in ('loss_bbox', 'loss_dir', 'loss_iou', 'loss_bbox_2d'):
+        assert float(scalar(losses[name])) == 0, name
+    assert float(losses['loss_depth']) > 0
+    total_loss(losses).backward()
+    assert torch.isfinite(model.backbone.conv1.weight.grad).all()
+
+
+def test_overfit_one_sample(tiny_cfg, packed_samples, make_batch):
+    """All loss terms fall clearly over 16 Adam steps on one fixed sample
+    (a coarser BEV grid than the tiny config's for speed, with assigner
+    thresholds lowered to match its 1.6 m anchor spacing)."""
+    cfg = copy.deepcopy(tiny_cfg)
+    pcr = [2.0, -32.0, -3.0, 59.6, 32.0, 1.0]
+    cfg.model.voxel_lifting.update(
+        point_cloud_range=pcr, voxel_size=[1.6, 1.6, 0.8])
+    cfg.model.voxel_to_bev.update(num_height=5, height_stride=1)
+    cfg.model.bbox_head.anchor_generator.ranges = [[
+        2.0, -32.0, -1.65, 59.6, 32.0, -1.65
+    ]] * 3
+    for assigner in cfg.model.train_cfg.assigner:
+        assigner.update(pos_iou_thr=0.35, neg_iou_thr=0.2, min_pos_iou=0.2)
+    model = build(cfg).train()
+    batch = make_batch(model, [packed_samples['plain']], training=True)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    groups = (('loss_depth', ), ('loss_cls', ), ('loss_bbox', 'loss_iou',
+                                                 'loss_dir'),
+              ('loss_cls_2d', 'loss_bbox_2d', 'loss_centerness_2d'))
+    history = []
+    for _ in range(16):
+        losses = model(**batch, mode='loss')
+        loss = total_loss(losses)
+        history.append([float(loss)] + [
+            float(sum(scalar(losses[name]) for name in group))
+            for group in groups
+        ])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    history = np.array(history)
+    assert history[0, 3] > 0  # the 3D box losses have positives
+    first, last = history[:2].mean(0), history[-2:].mean(0)
+    assert last[0] < 0.5 * first[0], history
+    assert (last[1:] < 0.8 * first[1:]).all(), history
+
+
+@pytest.mark.parametrize('mode', ['mono_only', 'stereo_only'])
+def test_single_path_modes(tiny_cfg, packed_samples, make_batch, mode):
+    cfg = copy.deepcopy(tiny_cfg)
+    cfg.model.fusion.mode = mode
+    model = build(cfg).train()
+    agg = model.aggregation
+    if mode == 'mono_only':
+        assert model.cost_volume is None and agg.stereo_path is None
+        assert agg.mono_path is not None
+    else:
+        assert agg.mono_path is None and agg.stereo_path is not None
+    assert model.fusion.phi is None
+    batch = make_batch(model, [packed_samples['plain']], training=True)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = model(**batch, mode='loss')
+    assert set(losses) == LOSS_KEYS
+    assert all(torch.isfinite(scalar(v)) for v in losses.values())
+    optimizer.zero_grad()
+    total_loss(losses).backward()
+    optimizer.step()
+    assert all(p.grad is not None for p in model.parameters())
+    if mode == 'mono_only':
+        # the preceding frames are not needed at all
+        batch['inputs']['imgs'] = batch['inputs']['imgs'][:, :1]
+        model.eval()
+        with torch.no_grad():
+            out = model(**batch, mode='tensor')
+        assert (out['fusion_weight'] == 0).all()
+
+
+def test_paper_config_builds():
+    cfg = Config.fromfile(str(PAPER_CONFIG))
+    model = MODELS.build(cfg.model)
+    count = num_parameters(model)
+    print(f'\nDfM paper config: {count:,} parameters')
+    assert 5_000_000 < count < 12_000_000
+    assert model.backbone.out_channels == (64, 128, 128, 128)
+    assert model.cost_volume.num_depths == 72
+    assert model.depth_head.num_bins == 288
+    assert model.voxel_lifting.grid_shape == (20, 304, 288)
+    assert model.voxel_to_bev.out_channels == 320
+    assert model.aux_2d_head.prior_generator.strides == [(4, 4), (8, 8),
+                                                         (16, 16), (32, 32),
+                                                         (64, 64)]
+    head = model.bbox_head
+    assert head.num_anchors == 6 and head.loss_iou is not None
+    assert head.loss_bbox.loss_weight == 0.5
+    assert head.loss_dir.loss_weight == 0.2
+
+
+def test_bad_inputs_and_configs(tiny_cfg, packed_samples, make_batch):
+    model = build(tiny_cfg).eval()
+    batch = make_batch(model, [packed_samples['plain']])
+    with torch.no_grad():
+        bad = dict(imgs=batch['inputs']['imgs'][:, 0])
+        with pytest.raises(ValueError, match=r'\(B, N\+1, 3, H, W\)'):
+            model(bad, batch['data_samples'], mode='tensor')
+        one = dict(imgs=batch['inputs']['imgs'][:, :1])
+        with pytest.raises(ValueError, match='at least one preceding'):
+            model(one, batch['data_samples'], mode='tensor')
+        samples = copy.deepcopy(batch['data_samples'])
+        samples[0].set_metainfo(dict(cur2prev=np.eye(4)))
+        with pytest.raises(ValueError, match='cur2prev must be'):
+            model(batch['inputs'], samples, mode='tensor')
+    samples = copy.deepcopy(batch['data_samples'])
+    gt = samples[0].gt_instances_3d
+    gt.bboxes_3d = LiDARInstance3DBoxes(gt.bboxes_3d.tensor)
+    model.train()
+    with pytest.raises(ValueError, match='CameraInstance3DBoxes'):
+        model(batch['inputs'], samples, mode='loss')
+    samples = copy.deepcopy(batch['data_samples'])
+    del samples[0].gt_depth_map
+    with pytest.raises(ValueError, match='gt_depth_map'):
+        model(batch['inputs'], samples, mode='loss')
+
+    cfg = copy.deepcopy(tiny_cfg)
+    cfg.model.depth_head.num_coarse_bins = 12
+    with pytest.raises(ValueError, match='num_bins'):
+        MODELS.build(cfg.model)
+    cfg = copy.deepcopy(tiny_cfg)
+    cfg.model.bbox_head.anchor_generator.ranges = [[
+        0.0, -40.0, -1.65, 70.4, 40.0, -1.65
+    ]] * 3
+    with pytest.raises(ValueError, match='anchor range'):
+        MODELS.build(cfg.model)
+    cfg = copy.deepcopy(tiny_cfg)
+    cfg.model.cost_volume = None
+    with pytest.raises(ValueError, match='cost_volume must be configured'):
+        MODELS.build(cfg.model)
