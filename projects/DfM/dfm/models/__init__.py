@@ -5,3 +5,4 @@ from .detectors import *  # noqa: F401,F403
 from .lifting import *  # noqa: F401,F403
 from .losses import *  # noqa: F401,F403
 from .necks import *  # noqa: F401,F403
+from .pose import *  # noqa: F401,F403

@@ -1,0 +1,444 @@
+"""Pose decoder of pose-free DfM (paper Sec. 4.4) and pose refinement.
+
+:class:`PoseFreeHead` reads the shared encoder features of the current frame
+and of each preceding frame (e.g. the last ``DfMResNet`` stage, ``(B, 128,
+H/4, W/4)`` per frame) and predicts ``cur2prev`` for every preceding frame,
+with monodepth2's ``PoseDecoder``: a shared 1x1 bottleneck ("squeeze") on
+each frame, the two squeezed maps concatenated (current first), three
+convolutions (3x3, 3x3, 1x1; ReLU between), the global mean and a scaling
+of the outputs by ``output_scale`` (0.01).
+
+Outputs per preceding frame: a translation (3, metres, the ``t`` of
+``cur2prev``) and either an unnormalized quaternion (4, ``(w, x, y, z)``)
+or Euler angles (3, ``(rx, ry, rz)``, radians; the paper's ablation), see
+:mod:`.rotation`. The quaternion is offset by the identity ``(1, 0, 0, 0)``
+so that small outputs mean small rotations (as monodepth2's axis-angle
+output); the rotation is that of the normalized quaternion.
+
+Modes:
+
+- ``'pose_free'``: the prediction is ``cur2prev`` itself; no pose is read at
+  test time (``predict`` refuses one).
+- ``'refine'``: the prediction is a correction ``delta`` of a given pose,
+  ``cur2prev_refined = delta @ cur2prev_given``; the last convolution is
+  zero-initialized, so the head starts as the identity correction (and,
+  until its first update, passes no gradient to the features).
+
+Training signals (either or both, by config):
+
+- ``loss_pose``: ``loss_pose_translation`` = L1 of the translation of the
+  final pose against a target pose, ``loss_pose_rotation`` = weighted L1 of
+  its unit quaternion against the target's, the smaller of ``|q - q*|`` and
+  ``|q + q*|`` (``q`` and ``-q`` are one rotation); in Euler mode the L1 of
+  the Euler angles, differences wrapped to ``(-pi, pi]``.
+- ``loss_photometric``: :func:`.photometric.photometric_loss` of the
+  preceding images synthesized into the current view with the final pose
+  and a dense current depth (the model's predicted depth, detached by
+  default: depth stays LiDAR-supervised, so the pose learned is metric),
+  plus ``loss_smooth``, the edge-aware smoothness of that depth
+  (:func:`.photometric.edge_aware_smoothness`, weight 1e-3).
+
+Special cases (no NaN in any of them):
+
+- ``static_camera`` samples (no usable preceding frame; the current image
+  stands in for it): the pose is the identity and the sample is left out of
+  every loss (the smoothness, which needs no preceding frame, excepted).
+- ``pose_valid=False`` frames (their dataset pose is an identity
+  placeholder): left out of ``loss_pose`` (no target); in ``'refine'`` mode
+  the given placeholder is passed through unchanged and the frame is left
+  out of every loss.
+- Losses over no frame/pixel are exactly 0 and stay connected to the graph.
+- A degenerate quaternion (norm < 1e-6) is read as the identity rotation,
+  with finite gradients (:func:`.rotation.quaternion_to_matrix`).
+- Identical or textureless frames: with auto-masking every pixel takes the
+  identity error (0 for identical frames), so the photometric loss is ~0.
+"""
+import math
+from typing import Dict, Optional, Tuple
+
+import torch
+from mmdet3d.registry import MODELS
+from mmengine.model import BaseModule
+from torch import Tensor, nn
+
+from ...geometry import check_rigid
+from .photometric import edge_aware_smoothness, photometric_loss
+from .rotation import (euler_to_matrix, matrix_to_euler, matrix_to_quaternion,
+                       normalize_quaternion, pose_matrix, quaternion_multiply,
+                       quaternion_to_matrix)
+
+_LOSS_POSE_KEYS = {'translation_weight', 'rotation_weight'}
+_LOSS_PHOTOMETRIC_KEYS = {
+    'loss_weight', 'alpha', 'automask', 'smooth_weight', 'detach_depth'
+}
+
+
+def _weighted_mean(values: Tensor, weight: Tensor) -> Tensor:
+    """Mean of ``values`` over ``weight`` (same shape); 0 for no weight."""
+    weight = weight.to(values.dtype)
+    return (values * weight).sum() / weight.sum().clamp_min(1)
+
+
+@MODELS.register_module()
+class PoseFreeHead(BaseModule):
+    """Ego-motion decoder on the shared encoder features (module docstring).
+
+    Args:
+        in_channels: channels of the encoder features of each frame.
+        squeeze_channels: output channels of the 1x1 bottleneck.
+        mid_channels: channels of the two 3x3 convolutions.
+        mode: ``'pose_free'`` or ``'refine'``.
+        rotation: ``'quaternion'`` or ``'euler'``.
+        output_scale: factor on the raw outputs (monodepth2: 0.01).
+        loss_pose: ``dict(translation_weight=1.0, rotation_weight=1.0)``
+            (either key optional) enables the pose-supervised loss; None
+            disables it.
+        loss_photometric: ``dict(loss_weight=1.0, alpha=0.85,
+            automask=True, smooth_weight=1e-3, detach_depth=True)`` (keys
+            optional) enables the photometric loss; None disables it.
+        init_cfg: mmengine init config.
+    """
+
+    def __init__(self,
+                 in_channels: int = 128,
+                 squeeze_channels: int = 256,
+                 mid_channels: int = 256,
+                 mode: str = 'pose_free',
+                 rotation: str = 'quaternion',
+                 output_scale: float = 0.01,
+                 loss_pose: Optional[dict] = None,
+                 loss_photometric: Optional[dict] = dict(),
+                 init_cfg: Optional[dict] = None) -> None:
+        super().__init__(init_cfg=init_cfg)
+        if mode not in ('pose_free', 'refine'):
+            raise ValueError(f"mode must be 'pose_free' or 'refine', got "
+                             f'{mode!r}')
+        if rotation not in ('quaternion', 'euler'):
+            raise ValueError("rotation must be 'quaternion' or 'euler', got "
+                             f'{rotation!r}')
+        if loss_pose is None and loss_photometric is None:
+            raise ValueError('PoseFreeHead: configure loss_pose and/or '
+                             'loss_photometric (no training signal)')
+        if not output_scale > 0:
+            raise ValueError(f'output_scale must be > 0, got {output_scale}')
+        self.mode = mode
+        self.rotation = rotation
+        self.output_scale = float(output_scale)
+        self.loss_pose_cfg = self._loss_cfg(
+            loss_pose, _LOSS_POSE_KEYS,
+            dict(translation_weight=1.0, rotation_weight=1.0), 'loss_pose')
+        self.loss_photometric_cfg = self._loss_cfg(
+            loss_photometric, _LOSS_PHOTOMETRIC_KEYS,
+            dict(
+                loss_weight=1.0,
+                alpha=0.85,
+                automask=True,
+                smooth_weight=1e-3,
+                detach_depth=True), 'loss_photometric')
+        self.num_rotation_params = 4 if rotation == 'quaternion' else 3
+        self.squeeze = nn.Sequential(
+            nn.Conv2d(in_channels, squeeze_channels, 1), nn.ReLU(inplace=True))
+        self.pose_convs = nn.Sequential(
+            nn.Conv2d(2 * squeeze_channels, mid_channels, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(mid_channels, mid_channels, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(mid_channels, 3 + self.num_rotation_params, 1))
+        self._zero_init_output()
+
+    @staticmethod
+    def _loss_cfg(cfg: Optional[dict], keys: set, defaults: dict,
+                  name: str) -> Optional[dict]:
+        if cfg is None:
+            return None
+        unknown = set(cfg) - keys
+        if unknown:
+            raise ValueError(f'{name}: unknown keys {sorted(unknown)}, '
+                             f'expected a subset of {sorted(keys)}')
+        return dict(defaults, **cfg)
+
+    def _zero_init_output(self) -> None:
+        """In ``'refine'`` mode, start as the identity correction."""
+        if self.mode == 'refine':
+            nn.init.zeros_(self.pose_convs[-1].weight)
+            nn.init.zeros_(self.pose_convs[-1].bias)
+
+    def init_weights(self) -> None:
+        """mmengine initialization, then the zero output of ``'refine'``."""
+        super().init_weights()
+        self._zero_init_output()
+
+    def forward(self, cur_feats: Tensor,
+                prev_feats: Tensor) -> Dict[str, Tensor]:
+        """Raw pose parameters.
+
+        Args:
+            cur_feats: ``(B, C, h, w)`` current-frame encoder features.
+            prev_feats: ``(B, N, C, h, w)`` preceding-frame features.
+
+        Returns:
+            dict: ``translation`` ``(B, N, 3)`` and ``rotation`` ``(B, N,
+            4)`` unnormalized quaternions ``(w, x, y, z)`` (identity-offset)
+            or ``(B, N, 3)`` Euler angles. In ``'refine'`` mode these are
+            the correction ``delta``.
+        """
+        if not isinstance(cur_feats, Tensor) or cur_feats.dim() != 4:
+            raise ValueError('cur_feats: expected (B, C, h, w), got '
+                             f'{getattr(cur_feats, "shape", None)}')
+        if (not isinstance(prev_feats, Tensor) or prev_feats.dim() != 5 or
+                prev_feats.shape[:1] + prev_feats.shape[2:] != cur_feats.shape
+                or prev_feats.shape[1] < 1):
+            raise ValueError(
+                'prev_feats: expected (B, N, C, h, w) with N >= 1 and the '
+                f'(B, C, h, w) {tuple(cur_feats.shape)} of cur_feats, got '
+                f'{getattr(prev_feats, "shape", None)}')
+        batch, num_prev = prev_feats.shape[:2]
+        squeezed = self.squeeze(
+            torch.cat([cur_feats, prev_feats.flatten(0, 1)]))
+        cur_sq = squeezed[:batch].unsqueeze(1).expand(-1, num_prev, -1, -1, -1)
+        prev_sq = squeezed[batch:].unflatten(0, (batch, num_prev))
+        pair = torch.cat([cur_sq, prev_sq], dim=2).flatten(0, 1)
+        out = self.pose_convs(pair).mean(dim=(2, 3)) * self.output_scale
+        out = out.view(batch, num_prev, -1)
+        rotation = out[..., 3:]
+        if self.rotation == 'quaternion':
+            rotation = rotation + rotation.new_tensor([1., 0., 0., 0.])
+        return dict(translation=out[..., :3], rotation=rotation)
+
+    def _rotation_matrix(self, rotation: Tensor) -> Tensor:
+        if self.rotation == 'quaternion':
+            return quaternion_to_matrix(rotation.double())
+        return euler_to_matrix(rotation.double())
+
+    @staticmethod
+    def _check_pose(pose: Tensor, name: str, shape: Tuple[int, ...]) -> Tensor:
+        if not isinstance(pose, Tensor) or tuple(pose.shape) != shape:
+            raise ValueError(f'{name}: expected a {shape} tensor, got '
+                             f'{getattr(pose, "shape", type(pose).__name__)}')
+        check_rigid(pose, name)
+        return pose.double()
+
+    @staticmethod
+    def _check_mask(mask: Optional[Tensor], name: str, shape: Tuple[int, ...],
+                    device: torch.device, default: bool) -> Tensor:
+        if mask is None:
+            return torch.full(shape, default, dtype=torch.bool, device=device)
+        mask = torch.as_tensor(mask, device=device)
+        if tuple(mask.shape) != shape:
+            raise ValueError(f'{name}: expected shape {shape}, got '
+                             f'{tuple(mask.shape)}')
+        return mask.bool()
+
+    def decode(self,
+               pred: Dict[str, Tensor],
+               cur2prev: Optional[Tensor] = None,
+               static_camera: Optional[Tensor] = None,
+               pose_valid: Optional[Tensor] = None) -> Tensor:
+        """Predicted ``cur2prev`` of every preceding frame.
+
+        Args:
+            pred: output of :meth:`forward`.
+            cur2prev: ``(B, N, 4, 4)`` given pose, required in ``'refine'``
+                mode and refused in ``'pose_free'`` mode.
+            static_camera: optional ``(B,)`` bool; True gives the identity.
+            pose_valid: optional ``(B, N)`` bool (``'refine'``: False passes
+                the given placeholder through).
+
+        Returns:
+            ``(B, N, 4, 4)`` float64 rigid transforms, differentiable with
+            respect to ``pred``.
+        """
+        translation = pred['translation']
+        batch, num_prev = translation.shape[:2]
+        device = translation.device
+        pose = pose_matrix(
+            self._rotation_matrix(pred['rotation']), translation.double())
+        if self.mode == 'refine':
+            if cur2prev is None:
+                raise ValueError("PoseFreeHead mode 'refine' needs the given "
+                                 'cur2prev to correct')
+            given = self._check_pose(cur2prev, 'cur2prev',
+                                     (batch, num_prev, 4, 4)).to(device)
+            valid = self._check_mask(pose_valid, 'pose_valid',
+                                     (batch, num_prev), device, True)
+            pose = torch.where(valid[..., None, None], pose @ given, given)
+        elif cur2prev is not None:
+            raise ValueError("PoseFreeHead mode 'pose_free' predicts "
+                             'cur2prev itself: do not pass one (use '
+                             "mode='refine' to correct a given pose)")
+        static = self._check_mask(static_camera, 'static_camera', (batch, ),
+                                  device, False)
+        eye = torch.eye(4, dtype=pose.dtype, device=device)
+        return torch.where(static[:, None, None, None], eye, pose)
+
+    def predict(self,
+                cur_feats: Tensor,
+                prev_feats: Tensor,
+                cur2prev: Optional[Tensor] = None,
+                static_camera: Optional[Tensor] = None,
+                pose_valid: Optional[Tensor] = None) -> Tensor:
+        """:meth:`forward` then :meth:`decode` (arguments as there).
+
+        Returns:
+            ``(B, N, 4, 4)`` float64 ``cur2prev``.
+        """
+        return self.decode(
+            self(cur_feats, prev_feats), cur2prev, static_camera, pose_valid)
+
+    def _final_rotation_param(self, pred: Dict[str,
+                                               Tensor], cur2prev_pred: Tensor,
+                              given: Optional[Tensor]) -> Tensor:
+        """Unit quaternion (or Euler angles) of the final rotation."""
+        rotation = pred['rotation'].double()
+        if self.rotation == 'quaternion':
+            quat = normalize_quaternion(rotation)
+            if self.mode == 'refine':
+                quat = quaternion_multiply(
+                    quat, matrix_to_quaternion(given[..., :3, :3]))
+            return quat
+        if self.mode == 'refine':
+            return matrix_to_euler(cur2prev_pred[..., :3, :3])
+        return rotation
+
+    def _loss_pose(self, pred: Dict[str, Tensor], cur2prev_pred: Tensor,
+                   gt_cur2prev: Tensor, given: Optional[Tensor],
+                   weight: Tensor) -> Dict[str, Tensor]:
+        cfg = self.loss_pose_cfg
+        trans_err = (cur2prev_pred[..., :3, 3] -
+                     gt_cur2prev[..., :3, 3]).abs().sum(dim=-1)
+        final = self._final_rotation_param(pred, cur2prev_pred, given)
+        gt_rot = gt_cur2prev[..., :3, :3]
+        if self.rotation == 'quaternion':
+            target = matrix_to_quaternion(gt_rot)
+            rot_err = torch.minimum((final - target).abs().sum(dim=-1),
+                                    (final + target).abs().sum(dim=-1))
+        else:
+            diff = final - matrix_to_euler(gt_rot)
+            # wrap to (-pi, pi]: the same rotation, whatever its branch
+            diff = diff - 2 * math.pi * torch.round(diff / (2 * math.pi))
+            rot_err = diff.abs().sum(dim=-1)
+        dtype = pred['translation'].dtype
+        return dict(
+            loss_pose_translation=cfg['translation_weight'] *
+            _weighted_mean(trans_err, weight).to(dtype),
+            loss_pose_rotation=cfg['rotation_weight'] *
+            _weighted_mean(rot_err, weight).to(dtype))
+
+    def loss_by_feat(self,
+                     pred: Dict[str, Tensor],
+                     cur2prev_pred: Tensor,
+                     imgs: Optional[Tensor] = None,
+                     depth: Optional[Tensor] = None,
+                     cam2img: Optional[Tensor] = None,
+                     cur2prev: Optional[Tensor] = None,
+                     gt_cur2prev: Optional[Tensor] = None,
+                     pose_valid: Optional[Tensor] = None,
+                     static_camera: Optional[Tensor] = None,
+                     depth_mask: Optional[Tensor] = None,
+                     img_shape: Optional[Tensor] = None) -> Dict[str, Tensor]:
+        """Losses of a prediction.
+
+        Args:
+            pred: output of :meth:`forward`.
+            cur2prev_pred: ``(B, N, 4, 4)`` output of :meth:`decode`.
+            imgs: ``(B, N+1, 3, H, W)`` RGB in ``[0, 1]``, current first
+                (photometric loss; see ``denormalize_images``).
+            depth: ``(B, H, W)`` dense current depth (photometric loss).
+            cam2img: ``(B, N+1, 4, 4)`` per-frame projections (photometric
+                loss).
+            cur2prev: ``(B, N, 4, 4)`` the given pose (``'refine'`` mode).
+            gt_cur2prev: ``(B, N, 4, 4)`` target pose (``loss_pose``).
+            pose_valid: optional ``(B, N)`` bool (module docstring).
+            static_camera: optional ``(B,)`` bool (module docstring).
+            depth_mask: optional ``(B, H, W)`` bool, pixels whose depth the
+                photometric loss may use.
+            img_shape: optional ``(B, 2)`` un-padded ``(H, W)``.
+
+        Returns:
+            dict: ``loss_pose_translation`` and ``loss_pose_rotation`` with
+            ``loss_pose``; ``loss_photometric`` (and ``loss_smooth`` when
+            ``smooth_weight > 0``) with ``loss_photometric``.
+        """
+        batch, num_prev = pred['translation'].shape[:2]
+        device = pred['translation'].device
+        shape = (batch, num_prev, 4, 4)
+        valid = self._check_mask(pose_valid, 'pose_valid', (batch, num_prev),
+                                 device, True)
+        static = self._check_mask(static_camera, 'static_camera', (batch, ),
+                                  device, False)
+        frame_weight = ~static[:, None].expand(batch, num_prev)
+        given = None
+        if self.mode == 'refine':
+            if cur2prev is None:
+                raise ValueError("PoseFreeHead mode 'refine': loss_by_feat "
+                                 'needs the given cur2prev')
+            given = self._check_pose(cur2prev, 'cur2prev', shape).to(device)
+            frame_weight = frame_weight & valid
+        elif cur2prev is not None:
+            raise ValueError("PoseFreeHead mode 'pose_free' uses no given "
+                             'cur2prev (the loss_pose target is '
+                             'gt_cur2prev)')
+        losses = {}
+        if self.loss_pose_cfg is not None:
+            if gt_cur2prev is None:
+                raise ValueError('PoseFreeHead: loss_pose needs gt_cur2prev')
+            gt = self._check_pose(gt_cur2prev, 'gt_cur2prev', shape).to(device)
+            losses.update(
+                self._loss_pose(pred, cur2prev_pred, gt, given,
+                                frame_weight & valid))
+        if self.loss_photometric_cfg is not None:
+            losses.update(
+                self._loss_photometric(imgs, depth, cam2img, cur2prev_pred,
+                                       frame_weight, depth_mask, img_shape))
+        return losses
+
+    def _loss_photometric(self, imgs: Optional[Tensor],
+                          depth: Optional[Tensor], cam2img: Optional[Tensor],
+                          cur2prev_pred: Tensor, frame_weight: Tensor,
+                          depth_mask: Optional[Tensor],
+                          img_shape: Optional[Tensor]) -> Dict[str, Tensor]:
+        cfg = self.loss_photometric_cfg
+        if imgs is None or depth is None or cam2img is None:
+            raise ValueError('PoseFreeHead: loss_photometric needs imgs, '
+                             'depth and cam2img')
+        batch, num_prev = frame_weight.shape
+        if not isinstance(imgs, Tensor) or imgs.dim() != 5 or imgs.shape[:2] \
+                != (batch, num_prev + 1):
+            raise ValueError(f'imgs: expected ({batch}, {num_prev + 1}, 3, H, '
+                             f'W), got {getattr(imgs, "shape", None)}')
+        warp_depth = depth.detach() if cfg['detach_depth'] else depth
+        loss, _ = photometric_loss(
+            imgs[:, 0],
+            imgs[:, 1:],
+            warp_depth,
+            torch.as_tensor(cam2img, device=imgs.device).double(),
+            cur2prev_pred,
+            frame_mask=frame_weight,
+            pixel_mask=depth_mask,
+            img_shape=img_shape,
+            alpha=cfg['alpha'],
+            automask=cfg['automask'])
+        losses = dict(loss_photometric=cfg['loss_weight'] * loss)
+        if cfg['smooth_weight'] > 0:
+            losses['loss_smooth'] = cfg['smooth_weight'] * \
+                edge_aware_smoothness(depth, imgs[:, 0])
+        return losses
+
+    def loss(self, cur_feats: Tensor, prev_feats: Tensor,
+             **kwargs) -> Dict[str, Tensor]:
+        """:meth:`forward`, :meth:`decode` and :meth:`loss_by_feat`.
+
+        Args:
+            cur_feats: ``(B, C, h, w)``.
+            prev_feats: ``(B, N, C, h, w)``.
+            **kwargs: the keyword arguments of :meth:`loss_by_feat`.
+
+        Returns:
+            dict: the losses of :meth:`loss_by_feat`.
+        """
+        pred = self(cur_feats, prev_feats)
+        cur2prev_pred = self.decode(
+            pred,
+            kwargs.get('cur2prev') if self.mode == 'refine' else None,
+            kwargs.get('static_camera'), kwargs.get('pose_valid'))
+        return self.loss_by_feat(pred, cur2prev_pred, **kwargs)
