@@ -1,0 +1,124 @@
+# KITTI 3D object detection with one preceding frame (the paper's setting):
+# a random available preceding frame (prev_2/xxxxxx_0k.png, k in 1..3) in
+# training, the farthest at test. Infos: tools/create_data.py kitti.
+# The modules are DfM's: a config using this file sets
+# custom_imports = dict(imports=['dfm'], allow_failed_imports=False).
+dataset_type = 'MultiFrameKittiDataset'
+data_root = 'data/kitti/'
+metainfo = dict(classes=['Pedestrian', 'Cyclist', 'Car'])
+# LiDAR is read for the depth supervision (and the depth metric) only
+input_modality = dict(use_lidar=True, use_camera=True)
+data_prefix = dict(
+    pts='training/velodyne',
+    img='training/image_2',
+    prev_img='training/prev_2')
+num_prev_frames = 1
+# bottom rows kept by the crop (the paper: 320 of KITTI's 375)
+crop_height = 320
+# depth range the depth metric evaluates: the model's bins span [2, 59.6] m
+eval_depth_range = (2.0, 59.6)
+backend_args = None
+
+train_pipeline = [
+    dict(
+        type='LoadPointsFromFile',
+        coord_type='LIDAR',
+        load_dim=4,
+        use_dim=4,
+        backend_args=backend_args),
+    dict(type='LoadMultiFrameImages', backend_args=backend_args),
+    dict(
+        type='LoadAnnotations3D',
+        with_bbox=True,
+        with_label=True,
+        with_bbox_3d=True,
+        with_label_3d=True,
+        with_bbox_depth=True),
+    dict(type='MultiFrameRandomFlip', prob=0.5),
+    dict(type='MultiFrameRandomResize', scale_range=(0.95, 1.05)),
+    dict(type='MultiFrameBottomCrop', crop_height=crop_height),
+    dict(type='MultiFramePad', size_divisor=32),
+    dict(type='PointsToDepthMap'),
+    dict(
+        type='PackDfMInputs',
+        keys=[
+            'img', 'gt_bboxes', 'gt_bboxes_labels', 'gt_bboxes_3d',
+            'gt_labels_3d', 'centers_2d', 'depths', 'depth_map', 'fg_mask'
+        ]),
+]
+# No random augmentation. The test-mode dataset keeps the annotations under
+# 'eval_ann_info' (mmdet3d's Det3DDataset), so the 2D boxes of the depth
+# metric's foreground mask are loaded from there; detections are scored by
+# KittiMetric against the info file.
+test_pipeline = [
+    dict(
+        type='LoadPointsFromFile',
+        coord_type='LIDAR',
+        load_dim=4,
+        use_dim=4,
+        backend_args=backend_args),
+    dict(type='LoadMultiFrameImages', backend_args=backend_args),
+    dict(
+        type='KeyMapper',
+        mapping=dict(ann_info='eval_ann_info'),
+        remapping=dict(gt_bboxes='gt_bboxes'),
+        transforms=[
+            dict(
+                type='LoadAnnotations3D',
+                with_bbox=True,
+                with_label=False,
+                with_bbox_3d=False,
+                with_label_3d=False)
+        ]),
+    dict(type='MultiFrameBottomCrop', crop_height=crop_height),
+    dict(type='MultiFramePad', size_divisor=32),
+    dict(type='PointsToDepthMap'),
+    dict(type='PackDfMInputs', keys=['img', 'depth_map', 'fg_mask']),
+]
+
+train_dataloader = dict(
+    batch_size=1,
+    num_workers=2,
+    persistent_workers=True,
+    sampler=dict(type='DefaultSampler', shuffle=True),
+    dataset=dict(
+        type=dataset_type,
+        data_root=data_root,
+        ann_file='kitti_infos_train.pkl',
+        data_prefix=data_prefix,
+        num_prev_frames=num_prev_frames,
+        pipeline=train_pipeline,
+        modality=input_modality,
+        metainfo=metainfo,
+        test_mode=False,
+        box_type_3d='Camera',
+        backend_args=backend_args))
+val_dataloader = dict(
+    batch_size=1,
+    num_workers=2,
+    persistent_workers=True,
+    drop_last=False,
+    sampler=dict(type='DefaultSampler', shuffle=False),
+    dataset=dict(
+        type=dataset_type,
+        data_root=data_root,
+        ann_file='kitti_infos_val.pkl',
+        data_prefix=data_prefix,
+        num_prev_frames=num_prev_frames,
+        pipeline=test_pipeline,
+        modality=input_modality,
+        metainfo=metainfo,
+        test_mode=True,
+        box_type_3d='Camera',
+        backend_args=backend_args))
+test_dataloader = val_dataloader
+
+val_evaluator = [
+    dict(
+        type='KittiMetric',
+        ann_file=data_root + 'kitti_infos_val.pkl',
+        metric='bbox',
+        backend_args=backend_args),
+    dict(type='DfMDepthMetric', depth_range=eval_depth_range),
+]
+test_evaluator = val_evaluator

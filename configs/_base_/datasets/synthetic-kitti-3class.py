@@ -1,0 +1,33 @@
+# The KITTI temporal data settings on a synthetic KITTI-format tree rendered
+# at half resolution (621x188):
+#   python tools/make_synthetic_kitti.py --out-dir data/synthetic_kitti \
+#       --num-train 300 --num-val 100 --image-scale 0.5 \
+#       --max-object-depth 25
+#   python tools/create_data.py kitti --root-path data/synthetic_kitti
+# The bottom crop keeps the paper's 320 of 375 rows at that scale.
+_base_ = ['./kitti-temporal-3class.py']
+
+data_root = 'data/synthetic_kitti/'
+crop_height = 160
+
+
+def _with_crop(pipeline):
+    return [
+        dict(t, crop_height=crop_height)
+        if t['type'] == 'MultiFrameBottomCrop' else t for t in pipeline
+    ]
+
+
+train_pipeline = _with_crop(_base_.train_pipeline)
+test_pipeline = _with_crop(_base_.test_pipeline)
+
+train_dataloader = dict(
+    dataset=dict(data_root=data_root, pipeline=train_pipeline))
+val_dataloader = dict(
+    dataset=dict(data_root=data_root, pipeline=test_pipeline))
+test_dataloader = val_dataloader
+val_evaluator = [
+    dict(_base_.val_evaluator[0], ann_file=data_root + 'kitti_infos_val.pkl'),
+    _base_.val_evaluator[1]
+]
+test_evaluator = val_evaluator

@@ -1,0 +1,35 @@
+# Runtime shared by the DfM configs: mmdet3d's defaults plus what CPU runs
+# (single process or distributed through tools/train.py) need.
+default_scope = 'mmdet3d'
+
+default_hooks = dict(
+    timer=dict(type='IterTimerHook'),
+    logger=dict(type='LoggerHook', interval=50),
+    param_scheduler=dict(type='ParamSchedulerHook'),
+    checkpoint=dict(type='CheckpointHook', interval=1, max_keep_ckpts=3),
+    sampler_seed=dict(type='DistSamplerSeedHook'),
+    visualization=dict(type='Det3DVisualizationHook'))
+
+env_cfg = dict(
+    cudnn_benchmark=False,
+    mp_cfg=dict(mp_start_method='fork', opencv_num_threads=0),
+    # on a machine without CUDA, tools/train.py and tools/test.py start a
+    # gloo process group themselves (dfm.utils.setup_cpu_distributed)
+    dist_cfg=dict(backend='nccl'))
+
+# DDP without device_ids: the model's own device is used, so the same
+# config runs distributed on GPUs and on CPUs (mmengine's default wrapper
+# passes device_ids=[LOCAL_RANK], which CPU modules refuse)
+model_wrapper_cfg = dict(
+    type='MMDistributedDataParallel',
+    device_ids=None,
+    find_unused_parameters=False)
+
+vis_backends = [dict(type='LocalVisBackend')]
+visualizer = dict(
+    type='Det3DLocalVisualizer', vis_backends=vis_backends, name='visualizer')
+
+log_processor = dict(type='LogProcessor', window_size=50, by_epoch=True)
+log_level = 'INFO'
+load_from = None
+resume = False

@@ -1,0 +1,27 @@
+# A lean variant of the paper's config for one 8-12 GB GPU: no auxiliary 2D
+# head (and no semantic pyramid for it), 48 coarse / 192 fine depth bins
+# (0.3 m) instead of 72 / 288, 0.4 m voxels instead of 0.2 m (1/8 of the 3D
+# grid). Its GPU memory has not been measured (no GPU was available when it
+# was written). lr stays 1e-3 (--auto-scale-lr scales it to batch 1).
+_base_ = ['./dfm_r34_8xb1-60e_kitti-3class.py']
+
+num_coarse_bins = 48
+num_depth_bins = 192
+voxel_size = [0.4, 0.4, 0.4]
+
+model = dict(
+    neck=dict(pyramid_cfg=None),
+    cost_volume=dict(depth_cfg=dict(num_bins=num_coarse_bins)),
+    aggregation=dict(
+        mono_path=dict(num_bins=num_coarse_bins),
+        stereo_path=dict(num_bins=num_coarse_bins)),
+    fusion=dict(num_bins=num_coarse_bins),
+    depth_head=dict(
+        num_coarse_bins=num_coarse_bins,
+        num_bins=num_depth_bins,
+        loss_depth=dict(num_bins=num_depth_bins)),
+    voxel_lifting=dict(voxel_size=voxel_size),
+    # 10 height cells of 0.4 m: 32 x 10 / 2 BEV channels
+    voxel_to_bev=dict(num_height=10),
+    bev_backbone=dict(in_channels=160),
+    aux_2d_head=None)

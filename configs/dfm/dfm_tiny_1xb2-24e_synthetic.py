@@ -1,0 +1,28 @@
+# The tiny DfM trained on CPU on a synthetic KITTI-format tree rendered at
+# half resolution (see configs/_base_/datasets/synthetic-kitti-3class.py):
+# batch 2, the paper's optimizer and lr drop at 5/6 of the schedule
+# (24 epochs, lr 1e-3 -> 1e-4 at epoch 20).
+_base_ = [
+    './dfm_tiny_synthetic.py', '../_base_/datasets/synthetic-kitti-3class.py',
+    '../_base_/schedules/adamw-step-60e.py', '../_base_/default_runtime.py'
+]
+custom_imports = dict(imports=['dfm'], allow_failed_imports=False)
+
+max_epochs = 24
+train_cfg = dict(max_epochs=max_epochs, val_interval=4)
+param_scheduler = [
+    dict(
+        type='MultiStepLR',
+        begin=0,
+        end=max_epochs,
+        by_epoch=True,
+        milestones=[20],
+        gamma=0.1)
+]
+auto_scale_lr = dict(base_batch_size=2)
+
+train_dataloader = dict(batch_size=2, num_workers=1)
+val_dataloader = dict(num_workers=1)
+test_dataloader = val_dataloader
+default_hooks = dict(logger=dict(interval=10))
+log_processor = dict(window_size=10)
