@@ -148,8 +148,19 @@ def test_empty_and_bad_inputs():
         rotate_iou_cpu_eval(boxes, np.zeros((3, 4)))
     with pytest.raises(ValueError, match='boxes: contains non-finite'):
         rotate_iou_cpu_eval(np.full((1, 5), np.nan), boxes)
-    with pytest.raises(ValueError, match='must be >= 0'):
+    with pytest.raises(ValueError, match='same sign'):
         rotate_iou_cpu_eval(np.array([[0., 0., -1., 1., 0.]]), boxes)
+
+
+def test_dontcare_sizes_are_taken_as_absolute():
+    """KITTI DontCare rows have dimensions -1 (location -1000): the CUDA
+    kernel builds the same rectangle as for +1, so must the CPU version."""
+    dontcare = np.array([[-1000., -1000., -1., -1., -10.]])
+    same_positive = np.array([[-1000., -1000., 1., 1., -10.]])
+    np.testing.assert_allclose(
+        rotate_iou_cpu_eval(dontcare, same_positive, -1), [[1.0]], atol=1e-6)
+    far = np.array([[5., 5., 2., 4., 0.3]])
+    assert rotate_iou_cpu_eval(dontcare, far, -1)[0, 0] == 0
 
 
 def test_kitti_eval_uses_it():

@@ -62,8 +62,14 @@ def _as_boxes(boxes: Union[np.ndarray, torch.Tensor], name: str) -> np.ndarray:
                          f'{tuple(arr.shape)}')
     if not np.isfinite(arr).all():
         raise ValueError(f'{name}: contains non-finite values')
-    if (arr[:, 2:4] < 0).any():
-        raise ValueError(f'{name}: box sizes (columns 2, 3) must be >= 0')
+    # KITTI's DontCare labels carry dimensions -1: with both sizes negative
+    # the CUDA kernel's corners (+-dx/2, +-dy/2) are the same rectangle as
+    # with their absolute values, so those boxes are taken as such.
+    negative = arr[:, 2:4] < 0
+    if (negative[:, 0] != negative[:, 1]).any():
+        raise ValueError(f'{name}: box sizes (columns 2, 3) must have the '
+                         'same sign (both negative only for DontCare)')
+    arr[:, 2:4] = np.abs(arr[:, 2:4])
     return arr
 
 
