@@ -6,6 +6,8 @@ each batch size, the median time of
 
 - ``floor``: one ``F.grid_sample`` producing the ``(B, C, D*h, w)`` warped
   tensor from the same input and the same (precomputed) grid,
+- ``grid``: the sampling grid alone (``sweep_grid_planar``, as ``warp``
+  builds it, from the precomputed pixel transforms),
 - ``warp``: ``TemporalCostVolume.warp`` (grid + gather; the split output),
 - ``volume``: ``TemporalCostVolume.forward`` (the materialized 2C-channel
   concatenation),
@@ -13,7 +15,8 @@ each batch size, the median time of
 - the first 3D layer: ``volume`` + ``Conv3d(64, 32, 3)`` versus
   ``warp`` + ``SplitConv3d(32, 32, 32)`` (same weights, same output),
 
-and the peak memory of each: the peak resident set size above the resident
+and the peak memory of each (the ``x floor`` column of ``grid`` is its
+share of the floor): the peak resident set size above the resident
 size once the inputs exist, each measurement in a fresh subprocess (Linux:
 the peak ``VmHWM`` is reset through ``/proc/self/clear_refs``; where that is
 not possible, the increase of ``ru_maxrss`` is printed instead, which misses
@@ -24,6 +27,7 @@ Usage:
 """
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -34,6 +38,7 @@ import torch
 import torch.nn.functional as F
 
 from dfm.geometry import pixel_transform, sweep_grid
+from dfm.geometry.projection import sweep_grid_planar
 from dfm.models.necks import SplitConv3d, TemporalCostVolume
 
 CHANNELS, HEIGHT, WIDTH, STRIDE = 32, 80, 312, 4
@@ -42,8 +47,8 @@ DEPTH_CFG = dict(min=2.0, max=59.6, num_bins=72)
 P2 = [[7.215377e+02, 0.0, 6.095593e+02, 4.485728e+01],
       [0.0, 7.215377e+02, 1.728540e+02 - 55.0, 2.163791e-01],
       [0.0, 0.0, 1.0, 2.745884e-03], [0.0, 0.0, 0.0, 1.0]]
-MEASURES = ('floor', 'warp', 'volume', 'floor_backward', 'warp_backward',
-            'volume_backward', 'naive_conv', 'split_conv')
+MEASURES = ('floor', 'grid', 'warp', 'volume', 'floor_backward',
+            'warp_backward', 'volume_backward', 'naive_conv', 'split_conv')
 
 
 def _forward_motion_pose() -> torch.Tensor:
@@ -101,9 +106,9 @@ class Workload:
             batch, CHANNELS, HEIGHT, WIDTH, requires_grad=True)
         self.prev = torch.randn(
             batch, 1, CHANNELS, HEIGHT, WIDTH, requires_grad=True)
-        mat = pixel_transform(self.cam2img[:, :1], self.cam2img[:, 1:],
-                              self.cur2prev, STRIDE)
-        grid, _ = sweep_grid(mat[:, 0], self.neck.depths, (HEIGHT, WIDTH),
+        self.mat = pixel_transform(self.cam2img[:, :1], self.cam2img[:, 1:],
+                                   self.cur2prev, STRIDE)
+        grid, _ = sweep_grid(self.mat[:, 0], self.neck.depths, (HEIGHT, WIDTH),
                              (HEIGHT, WIDTH))
         self.grid = grid.reshape(batch, -1, WIDTH, 2)
         self.conv = torch.nn.Conv3d(2 * CHANNELS, CHANNELS, 3, padding=1)
@@ -119,6 +124,9 @@ class Workload:
                 mode='bilinear',
                 padding_mode='zeros',
                 align_corners=True)
+        if name == 'grid':
+            return sweep_grid_planar(self.mat, self.neck.depths,
+                                     (HEIGHT, WIDTH), (HEIGHT, WIDTH))[0]
         if name == 'warp':
             return self.neck.warp(*args)[0]
         if name == 'volume':
@@ -201,7 +209,8 @@ def main() -> None:
           f'take turns); features C={CHANNELS}, D={DEPTH_CFG["num_bins"]}, '
           f'h={HEIGHT}, w={WIDTH} (stride {STRIDE}, 320x1248 input); peak '
           'memory: resident peak above the inputs during one run, each in a '
-          'fresh subprocess (backward rows include their forward)')
+          'fresh subprocess (backward rows include their forward); load '
+          'average %.2f %.2f %.2f' % os.getloadavg())
     for batch in args.batch_sizes:
         diff, valid_frac = check_split_equals_naive(batch)
         print(f'\nB={batch}: valid fraction {valid_frac:.3f}; '
@@ -220,7 +229,8 @@ def main() -> None:
                   f'{memory[name]["peak_mb"]:>10.0f}')
         print('first 3D layer: split design '
               f'{medians["naive_conv"] / medians["split_conv"]:.2f}x faster '
-              'than concat + Conv3d')
+              'than concat + Conv3d; load average %.2f %.2f %.2f' %
+              os.getloadavg())
 
 
 if __name__ == '__main__':

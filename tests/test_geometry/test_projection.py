@@ -6,7 +6,8 @@ import torch
 
 from dfm.geometry import (INVALID_GRID_VALUE, check_cam2img, grid_to_pixels,
                           pixel_transform, pixels_to_grid, project_points,
-                          sweep_grid, unproject_pixels, warp_grid)
+                          projection, sweep_grid, unproject_pixels, warp_grid)
+from dfm.geometry.projection import sweep_grid_planar
 
 # KITTI P2 of training sample 000008 (calib in the shared sample's infos):
 # a baseline term in the 4th column, cx != W / 2
@@ -384,3 +385,105 @@ def test_bad_pose_and_arguments_raise():
         project_points(torch.ones(5, 2), P2)
     with pytest.raises(ValueError, match='depth: expected shape'):
         unproject_pixels(torch.ones(5, 2), torch.ones(4), P2)
+
+
+def test_planar_grid_is_the_sweep_grid_and_feeds_grid_sample():
+    cur2prev = _pose(yaw_deg=2.0, t=(0.3, -0.05, -1.5))
+    mats = torch.stack([
+        pixel_transform(P2, P2, cur2prev, stride=4),
+        pixel_transform(PINHOLE, P2, EYE, stride=4)
+    ])
+    depths = torch.tensor([2.0, 9.5, 40.0])
+    hw = (7, 30)
+    planar, planar_valid = sweep_grid_planar(mats, depths, hw, hw)
+    grid, valid = sweep_grid(mats, depths, hw, hw)
+    assert planar.shape == (2, 2, 3, 7, 30) and planar.is_contiguous()
+    assert grid.is_contiguous()
+    assert torch.equal(planar.movedim(-4, -1), grid)
+    assert torch.equal(planar_valid, valid)
+    assert valid.any() and not valid.all()
+    feats = torch.randn(2, 5, 7, 30)
+    view = planar.flatten(-3, -2).movedim(-3, -1)  # (2, D * h, w, 2)
+    sampled = torch.nn.functional.grid_sample(feats, view, align_corners=True)
+    expected = torch.nn.functional.grid_sample(
+        feats, grid.flatten(1, 2), align_corners=True)
+    assert torch.equal(sampled, expected)
+    # invalid samples read exact zeros through the view as well
+    invalid = ~valid.flatten(1, 2)[:, None].expand_as(sampled)
+    assert (sampled[invalid] == 0).all()
+
+
+@pytest.mark.parametrize('pose, depths', [
+    (_pose(yaw_deg=-3.0, t=(0.4, 0.1, -1.0)), [2.0, 7.0, 59.6]),
+    (_pose(yaw_deg=180.0), [1.0, 10.0]),
+    (_pose(t=(0.3, 0.0, -6.0)), [2.0, 5.0, 6.0, 6.5, 30.0]),
+    (_pose(yaw_deg=70.0, t=(1.0, 0.0, 2.0)), [0.5, 3.0, 20.0]),
+])
+def test_autograd_path_matches_in_place_path(pose, depths):
+    """With autograd the grid is built out of place (finite everywhere);
+    without, in place with the behind-camera test folded into the division
+    (and skipped when provably passed). Both give the same grid and
+    validity, also where points fall behind the preceding camera."""
+    # principal point in the middle of the 9x40 stride-4 grid: points
+    # behind the camera would otherwise be mirrored into the image
+    cam2img = P2.clone()
+    cam2img[:2, 2] = torch.tensor([78.0, 16.0], dtype=torch.float64)
+    mat = pixel_transform(cam2img, cam2img, pose, stride=4)
+    hw = (9, 40)
+    bound = torch.tensor([31.5, 8.0])
+    for valid_uv_max in (None, bound):
+        depth = torch.tensor(depths, dtype=torch.float64)
+        grid, valid = sweep_grid(mat, depth, hw, hw, valid_uv_max=valid_uv_max)
+        diff_depth = depth.clone().requires_grad_()
+        diff_grid, diff_valid = sweep_grid(
+            mat, diff_depth, hw, hw, valid_uv_max=valid_uv_max)
+        assert diff_grid.requires_grad
+        assert torch.equal(valid, diff_valid)
+        assert torch.equal(grid, diff_grid.detach())
+        diff_grid.sum().backward()
+        assert torch.isfinite(diff_depth.grad).all()
+        # the validity against the explicit float64 reprojection
+        vs, us = torch.meshgrid(
+            torch.arange(9.).double(),
+            torch.arange(40.).double(),
+            indexing='ij')
+        uv_img = torch.stack([us, vs], -1).reshape(1, -1, 2) * 4
+        dep = depth[:, None].expand(len(depth), uv_img.shape[1])
+        points = unproject_pixels(
+            uv_img.expand(len(depth), -1, -1), dep, cam2img)
+        uv_prev, d_prev = project_points(points, cam2img @ pose)
+        expected = (uv_prev / 4).reshape(len(depth), 9, 40, 2)
+        upper = torch.tensor([39.0, 8.0]) if valid_uv_max is None else bound
+        inside = ((expected >= 0) & (expected <= upper.double())).all(-1) & (
+            d_prev.reshape(len(depth), 9, 40) > 1e-6)
+        assert torch.equal(valid, inside)
+        assert (grid[~valid] == INVALID_GRID_VALUE).all()
+        dense, dense_valid = warp_grid(
+            mat,
+            depth[-1].expand(9, 40).clone().requires_grad_(),
+            hw,
+            valid_uv_max=valid_uv_max)
+        assert torch.equal(dense_valid, valid[-1])
+        torch.testing.assert_close(
+            dense.detach(), grid[-1], atol=1e-12, rtol=0)
+
+
+def test_in_front_shortcut_is_conservative():
+    """The behind-camera test is skipped only when the 8 corners of the
+    (u, v, depth) box prove every projected depth > eps; checked against
+    every pixel and depth in float64 for random poses."""
+    gen = torch.Generator().manual_seed(0)
+    hw = (10, 39)
+    depths = torch.linspace(2.0, 59.6, 24)
+    decisions = []
+    for _ in range(60):
+        yaw = float(torch.rand((), generator=gen)) * 200 - 100
+        t = tuple((torch.rand(3, generator=gen) * 8 - 4).tolist())
+        mat = pixel_transform(P2, P2, _pose(yaw_deg=yaw, t=t), stride=4)
+        rows, cols, offsets = projection._ray_terms(mat, hw, hw)
+        z = offsets[2] + depths.double()[:, None, None] * (rows[2] + cols[2])
+        shortcut = projection._all_in_front(rows, cols, offsets, depths, 1e-6)
+        if shortcut:
+            assert (z > 1e-6).all()
+        decisions.append(shortcut)
+    assert any(decisions) and not all(decisions)

@@ -168,6 +168,56 @@ def test_predict_is_batch_invariant(tiny_cfg, packed_samples, make_batch):
     assert np.isfinite(result['all_median_err'])
 
 
+def _assert_close_nested(ours, ref) -> None:
+    if isinstance(ref, (list, tuple)):
+        assert isinstance(ours, (list, tuple)) and len(ours) == len(ref)
+        for a, b in zip(ours, ref):
+            _assert_close_nested(a, b)
+    else:
+        torch.testing.assert_close(ours, ref, atol=1e-5, rtol=1e-4)
+
+
+def test_semantic_branch_runs_on_current_frames_only(tiny_cfg, packed_samples,
+                                                     make_batch, monkeypatch):
+    """The neck computes sem (and its pyramid) for the B current frames
+    only and no geo_full; the network outputs equal those of a neck that
+    computes everything for all B * (N + 1) frames and is sliced after."""
+    model = build(tiny_cfg).eval()
+    batch = make_batch(model,
+                       [packed_samples['plain'], packed_samples['flipped']])
+    sem_batches = []
+    model.neck.sem_head.register_forward_hook(
+        lambda module, args, output: sem_batches.append(args[0].shape[0]))
+    with torch.no_grad():
+        out = model(**batch, mode='tensor')
+    assert sem_batches == [2]  # not 2 samples x 2 frames
+    full_forward = model.neck.forward
+
+    def everything(feats, outputs=None, semantic_index=None):
+        """All outputs of all frames; the current frame of each sample
+        (images ordered sample-major) picked afterwards."""
+        full = full_forward(feats)
+        assert set(full) == {'geo', 'geo_full', 'sem', 'sem_pyramid'}
+
+        def current(x):
+            return x.unflatten(0, (2, 2))[:, 0]
+
+        picked = dict(
+            geo=full['geo'],
+            sem=current(full['sem']),
+            sem_pyramid=tuple(current(p) for p in full['sem_pyramid']))
+        return {key: picked[key] for key in outputs}
+
+    monkeypatch.setattr(model.neck, 'forward', everything)
+    sem_batches.clear()
+    with torch.no_grad():
+        ref = model(**batch, mode='tensor')
+    assert sem_batches == [4]
+    assert set(out) == set(ref)
+    for key in ref:
+        _assert_close_nested(out[key], ref[key])
+
+
 def static_and_unknown_pose(packed: dict) -> list:
     """The sample as a static camera (the current image standing in, the
     identity motion) and with an unknown pose (identity placeholder)."""

@@ -313,6 +313,68 @@ def test_gradients_reach_every_parameter():
     assert backbone.conv1.weight.grad.abs().sum() > 0
 
 
+def test_outputs_and_semantic_index_compute_only_what_is_asked():
+    """The options skip work (checked on the modules' inputs) without
+    changing values: the semantic branch runs on the indexed samples only,
+    the geometric 1x1 conv on the stride-4 pixels only."""
+    torch.manual_seed(2)
+    backbone, neck = _small_model()
+    backbone.eval()
+    neck.eval()
+    seen = {}
+
+    def record(name):
+
+        def hook(module, args, output):
+            seen.setdefault(name, []).append(tuple(args[0].shape))
+
+        return hook
+
+    neck.sem_head.register_forward_hook(record('sem'))
+    neck.geo_head[1].register_forward_hook(record('geo_1x1'))
+    img = torch.randn(4, 3, 20, 36)
+    index = torch.tensor([2, 0])
+    with torch.no_grad():
+        feats = [img, *backbone(img)]
+        full = neck(feats)
+        seen.clear()
+        part = neck(
+            feats, outputs=['geo', 'sem', 'sem_pyramid'], semantic_index=index)
+        concat = neck.concat_channels
+        assert seen == {'sem': [(2, concat, 5, 9)], 'geo_1x1': [(4, 32, 5, 9)]}
+        seen.clear()
+        geo_only = neck(feats, outputs=('geo', ))
+        sem_only = neck(feats, outputs=['sem'], semantic_index=[3])
+        assert seen == {'geo_1x1': [(4, 32, 5, 9)], 'sem': [(1, concat, 5, 9)]}
+    assert set(part) == {'geo', 'sem', 'sem_pyramid'}
+    assert set(geo_only) == {'geo'} and set(sem_only) == {'sem'}
+    for geo in (part['geo'], geo_only['geo']):
+        assert geo.is_contiguous()
+        torch.testing.assert_close(geo, full['geo'], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(
+        part['sem'], full['sem'][index], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(
+        sem_only['sem'], full['sem'][3:], atol=1e-6, rtol=1e-5)
+    assert len(part['sem_pyramid']) == 5
+    for ours, ref in zip(part['sem_pyramid'], full['sem_pyramid']):
+        torch.testing.assert_close(ours, ref[index], atol=1e-6, rtol=1e-5)
+
+    for outputs in (['depth'], 'geo'):
+        with pytest.raises(ValueError, match='outputs must be a subset'):
+            neck(feats, outputs=outputs)
+    without = DfMFeatureNeck(
+        in_channels=(3, 32, 32, 32, 32),
+        up_channels=(32, 32),
+        sem_channels=(32, 32),
+        pyramid_cfg=None)
+    with pytest.raises(ValueError, match='sem_pyramid needs pyramid_cfg'):
+        without(feats, outputs=['sem_pyramid'])
+    for bad in ([4], [-1], torch.tensor([0.5]), torch.zeros(0).long(), [[0]],
+                torch.tensor([True, False, True, False])):
+        with pytest.raises(ValueError, match='semantic_index'):
+            neck(feats, semantic_index=bad)
+
+
 def test_bad_inputs():
     backbone, neck = DfMResNet(), DfMFeatureNeck()
     img = torch.randn(1, 3, 32, 48)

@@ -4,9 +4,11 @@ The whole network of the paper (§4 and the appendix "Network
 Architecture"), for any batch size:
 
 1. A shared 2D backbone + neck on all frames at once (``B * (N + 1)``
-   images): the geometric feature ``geo`` (B, 32, h, w) for matching and the
-   semantic feature ``sem`` (B, 32, h, w) (and its pyramid for the auxiliary
-   2D head), ``h, w = ceil(H / 4), ceil(W / 4)``.
+   images): the geometric feature ``geo`` (B, 32, h, w) of every frame for
+   matching and, for the current frames only, the semantic feature ``sem``
+   (B, 32, h, w) (and its pyramid, when the auxiliary 2D head is built),
+   ``h, w = ceil(H / 4), ceil(W / 4)``; the neck's full-resolution
+   ``geo_full`` is not computed.
 2. The plane-sweep volumes over ``D`` coarse depths: the monocular volume is
    the current ``geo`` along ``D``, the stereo volume is ``concat(current
    geo, preceding geo warped to each depth)``; both are consumed in their
@@ -145,8 +147,10 @@ class DfMDetector(Base3DDetector):
     Args:
         backbone (dict): 2D backbone (e.g. ``DfMResNet``), run on all frames.
         neck (dict): Feature neck (``DfMFeatureNeck``) taking ``[img,
-            *backbone(img)]`` and returning ``geo``, ``sem`` and, for the
-            auxiliary 2D head, ``sem_pyramid``.
+            *backbone(img)]`` and ``outputs`` / ``semantic_index`` (see
+            :meth:`DfMFeatureNeck.forward`), returning ``geo`` (all frames),
+            ``sem`` and, for the auxiliary 2D head, ``sem_pyramid`` (current
+            frames).
         aggregation (dict): ``DfMDualPathAggregation``. Its
             ``stereo_path`` is dropped in ``mode='mono_only'`` and its
             ``mono_path`` in ``mode='stereo_only'``.
@@ -384,9 +388,18 @@ class DfMDetector(Base3DDetector):
         used = num_frames if self.with_stereo else 1
         geometry = self._batch_geometry(batch_data_samples, used, imgs.device)
         frames = imgs[:, :used].flatten(0, 1)  # (B * F, 3, H, W)
-        feats = self.neck([frames, *self.backbone(frames)])
+        # geo for every frame; sem (and its pyramid) for the current frames
+        # (every used-th image) only
+        outputs = ['geo', 'sem']
+        if self.aux_2d_head is not None:
+            outputs.append('sem_pyramid')
+        current = None if used == 1 else torch.arange(
+            0, batch * used, used, device=imgs.device)
+        feats = self.neck([frames, *self.backbone(frames)],
+                          outputs=outputs,
+                          semantic_index=current)
         geo = feats['geo'].unflatten(0, (batch, used))
-        sem = feats['sem'].unflatten(0, (batch, used))[:, 0]
+        sem = feats['sem']  # (B, C_sem, h, w)
         cur_geo = geo[:, 0]
 
         mono_in = cur_geo if self.aggregation.mono_path is not None else None
@@ -404,11 +417,7 @@ class DfMDetector(Base3DDetector):
         voxels = self.voxel_lifting(volume, geometry['cam2img'][:, 0])
         bev = self.bev_backbone(self.voxel_to_bev(voxels))
 
-        sem_pyramid = None
-        if self.aux_2d_head is not None:
-            sem_pyramid = tuple(
-                level.unflatten(0, (batch, used))[:, 0]
-                for level in feats['sem_pyramid'])
+        sem_pyramid = feats.get('sem_pyramid')
         return dict(
             bev=bev,
             depth_logits=depth_logits,

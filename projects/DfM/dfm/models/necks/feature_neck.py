@@ -156,6 +156,9 @@ class DfMFeatureNeck(BaseModule):
         init_cfg (dict, optional): mmengine init config. Defaults to None.
     """
 
+    #: The keys :meth:`forward` can compute.
+    OUTPUTS = ('geo', 'geo_full', 'sem', 'sem_pyramid')
+
     def __init__(self,
                  in_channels: Sequence[int] = (3, 64, 128, 128, 128),
                  spp_channels: int = 32,
@@ -257,21 +260,64 @@ class DfMFeatureNeck(BaseModule):
                         f'feats[{coarse}] size '
                         f'{tuple(feats[coarse].shape[-2:])} (ceil halving)')
 
-    def forward(self, feats: Sequence[Tensor]) -> Dict[str, object]:
+    def _check_outputs(self, outputs: Optional[Sequence[str]],
+                       semantic_index: Optional[Tensor],
+                       batch: int) -> Tuple[set, Optional[Tensor]]:
+        available = [
+            key for key in self.OUTPUTS
+            if key != 'sem_pyramid' or self.sem_pyramid is not None
+        ]
+        if outputs is None:
+            outputs = available
+        if isinstance(outputs, str) or not set(outputs) <= set(available):
+            raise ValueError(
+                f'DfMFeatureNeck: outputs must be a subset of {available} '
+                f'(sem_pyramid needs pyramid_cfg), got {outputs!r}')
+        if semantic_index is not None:
+            index = torch.as_tensor(semantic_index)
+            if (index.dim() != 1 or index.is_floating_point()
+                    or index.dtype == torch.bool or len(index) == 0
+                    or int(index.min()) < 0 or int(index.max()) >= batch):
+                raise ValueError(
+                    'DfMFeatureNeck: semantic_index must be a non-empty 1D '
+                    f'integer index into the batch of {batch}, got '
+                    f'{semantic_index!r}')
+            semantic_index = index.to(torch.long)
+        return set(outputs), semantic_index
+
+    def forward(self,
+                feats: Sequence[Tensor],
+                outputs: Optional[Sequence[str]] = None,
+                semantic_index: Optional[Tensor] = None) -> Dict[str, object]:
         """Compute the features.
 
         Args:
             feats (Sequence[Tensor]): ``[img, *DfMResNet(img)]``: the image
                 (B, 3, H, W), stage 1 (B, C1, ceil(H/2), ceil(W/2)) and
                 stages 2-4 (B, Ci, h, w) with ``h, w = ceil(H/4), ceil(W/4)``.
+            outputs (Sequence[str], optional): The keys to compute, a subset
+                of :attr:`OUTPUTS` (``sem_pyramid`` only with a pyramid).
+                Branches no requested key needs are not run; without
+                ``geo_full`` the geometric head's final 1x1 conv runs on the
+                stride-4 pixels only (the same values: a 1x1 conv commutes
+                with the subsampling) and the full-resolution map is not
+                kept. None: all keys the neck has.
+            semantic_index (Tensor, optional): (K,) batch indices of the
+                samples ``sem`` and ``sem_pyramid`` are computed for, in this
+                order (e.g. the current frames of a multi-frame batch: the
+                semantic branch is per sample, so the values equal those of
+                the whole batch at these indices). None: all B samples.
 
         Returns:
-            dict: ``geo`` (B, 32, h, w), ``geo_full`` (B, 32, H, W), ``sem``
-            (B, 32, h, w) and, with a pyramid, ``sem_pyramid``: a tuple of
-            5 maps (B, 64, ceil(h / 2**l), ceil(w / 2**l)), l = 0..4
-            (strides 4..64). Channel counts as configured.
+            dict: The requested keys: ``geo`` (B, 32, h, w), ``geo_full``
+            (B, 32, H, W), ``sem`` (K, 32, h, w) and ``sem_pyramid``: a
+            tuple of 5 maps (K, 64, ceil(h / 2**l), ceil(w / 2**l)), l =
+            0..4 (strides 4..64); K = B without ``semantic_index``. Channel
+            counts as configured.
         """
         self._check_inputs(feats)
+        outputs, semantic_index = self._check_outputs(outputs, semantic_index,
+                                                      feats[0].shape[0])
         img, stage1 = feats[0], feats[1]
         stride4_size = tuple(feats[2].shape[-2:])
         last = feats[-1]
@@ -283,18 +329,30 @@ class DfMFeatureNeck(BaseModule):
                 spp_upsample_aligned(branch(pooled), stride4_size, kernel))
         concat = torch.cat([*feats[2:], *spp], dim=1)
 
-        x = self.up_convs[0](concat)
-        x = F.relu(
-            upsample2x_aligned(x, stage1.shape[-2:]) +
-            self.skip_convs[0](stage1))
-        x = self.up_convs[1](x)
-        x = F.relu(
-            upsample2x_aligned(x, img.shape[-2:]) + self.skip_convs[1](img))
-        geo_full = self.geo_head(x)
-        outs = dict(
-            geo=geo_full[:, :, ::4, ::4].contiguous(),
-            geo_full=geo_full,
-            sem=self.sem_head(concat))
-        if self.sem_pyramid is not None:
-            outs['sem_pyramid'] = tuple(self.sem_pyramid((outs['sem'], )))
+        outs = {}
+        if outputs & {'geo', 'geo_full'}:
+            x = self.up_convs[0](concat)
+            x = F.relu(
+                upsample2x_aligned(x, stage1.shape[-2:]) +
+                self.skip_convs[0](stage1))
+            x = self.up_convs[1](x)
+            x = F.relu(
+                upsample2x_aligned(x, img.shape[-2:]) +
+                self.skip_convs[1](img))
+            hidden, last_conv = self.geo_head
+            if 'geo_full' in outputs:
+                outs['geo_full'] = last_conv(hidden(x))
+                if 'geo' in outputs:
+                    outs['geo'] = outs['geo_full'][:, :, ::4, ::4].contiguous()
+            else:
+                outs['geo'] = last_conv(hidden(x)[:, :, ::4, ::4].contiguous())
+        if outputs & {'sem', 'sem_pyramid'}:
+            if semantic_index is not None:
+                concat = concat.index_select(0,
+                                             semantic_index.to(concat.device))
+            sem = self.sem_head(concat)
+            if 'sem' in outputs:
+                outs['sem'] = sem
+            if 'sem_pyramid' in outputs:
+                outs['sem_pyramid'] = tuple(self.sem_pyramid((sem, )))
         return outs

@@ -2,10 +2,11 @@
 
 For every current feature pixel and every candidate depth, the 3D point is
 reprojected into each preceding frame (``dfm.geometry.pixel_transform`` and
-``sweep_grid``, canonical space: the per-frame ``cam2img`` already carry the
-image augmentation, see ``docs/conventions.md``) and the preceding features
-are gathered there with one ``F.grid_sample`` over all samples, frames and
-depths.
+``dfm.geometry.projection.sweep_grid_planar``, canonical space: the
+per-frame ``cam2img`` already carry the image augmentation, see
+``docs/conventions.md``) and the preceding features are gathered there with
+one ``F.grid_sample`` over all samples, frames and depths, reading the planar
+grid through a strided view (no interleaving copy).
 
 The stereo volume is ``concat(current features broadcast along D, warped
 preceding features)``. Its current half is constant along D, so
@@ -23,7 +24,8 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
-from ...geometry import depth_bin_centers, pixel_transform, sweep_grid
+from ...geometry import depth_bin_centers, pixel_transform
+from ...geometry.projection import sweep_grid_planar
 
 MatrixInput = Union[Tensor, Sequence]
 ShapeInput = Union[Sequence[int], Sequence[Sequence[int]]]
@@ -183,16 +185,19 @@ class TemporalCostVolume(BaseModule):
         sample_dtype = (
             torch.float64
             if prev_feats.dtype == torch.float64 else torch.float32)
-        grid, valid = sweep_grid(
+        grid, valid = sweep_grid_planar(
             cur2prev_img,
             self.depths.to(sample_dtype), (height, width), (height, width),
             eps=self.eps,
-            valid_uv_max=valid_uv_max)  # (B, N, D, h, w, 2), (B, N, D, h, w)
+            valid_uv_max=valid_uv_max)  # (B, N, 2, D, h, w), (B, N, D, h, w)
         num_depths = self.num_depths
+        # (B * N, D * h, w, 2) view of the planar grid: no interleaving copy
+        grid = grid.reshape(batch * num_prev, 2, num_depths * height,
+                            width).permute(0, 2, 3, 1)
         warped = F.grid_sample(
             prev_feats.reshape(batch * num_prev, channels, height,
                                width).to(sample_dtype),
-            grid.reshape(batch * num_prev, num_depths * height, width, 2),
+            grid,
             mode='bilinear',
             padding_mode='zeros',
             align_corners=True)  # (B * N, C, D * h, w)
