@@ -23,3 +23,44 @@ def shared_sample_dir() -> Path:
         pytest.skip(f'real KITTI sample not found at {SHARED_DATA} '
                     '(expected ../shared/data beside the repository)')
     return SHARED_DATA
+
+
+@pytest.fixture(scope='session')
+def real_kitti_pair(shared_sample_dir) -> dict:
+    """The real KITTI pair 000008 / 000008_03 with its calibration, LiDAR,
+    the stored ``cur2prev`` and the one re-estimated from the images by PnP
+    (``dfm.geometry.estimate_cur2prev_pnp``; the stored pose is ~0.12 deg /
+    6 cm off, see ../shared/data/README.md)."""
+    import pickle
+
+    import cv2
+    import numpy as np
+
+    from dfm.geometry import (estimate_cur2prev_pnp, lidar_depth_map,
+                              relative_pose)
+    with open(shared_sample_dir / 'kitti_000008_infos.pkl', 'rb') as f:
+        info = pickle.load(f)[0]
+    calib = info['calib']
+    sweep = info['image']['sweeps'][2]
+    assert sweep['data_path'].endswith('000008_03.png')
+    img_cur = cv2.imread(str(shared_sample_dir / '000008.png'))
+    img_prev = cv2.imread(str(shared_sample_dir / '000008_03.png'))
+    points = np.fromfile(
+        shared_sample_dir / 'kitti_000008.bin',
+        dtype=np.float32).reshape(-1, 4)
+    cam2img = calib['P2']
+    lidar2cam = calib['R0_rect'] @ calib['Tr_velo_to_cam']
+    cur2prev_est, est_info = estimate_cur2prev_pnp(
+        img_cur, img_prev,
+        lidar_depth_map(points, cam2img @ lidar2cam, img_cur.shape[:2]),
+        cam2img)
+    return dict(
+        img_cur=img_cur,
+        img_prev=img_prev,
+        points=points,
+        cam2img=cam2img,
+        lidar2cam=lidar2cam,
+        cur2prev_stored=relative_pose(info['image']['cam2global'],
+                                      sweep['cam2global']),
+        cur2prev_re_estimated=cur2prev_est,
+        estimation_info=est_info)

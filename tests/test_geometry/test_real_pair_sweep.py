@@ -9,17 +9,14 @@ prints the full- and quarter-resolution figures):
 - *agreement*: the best-scoring candidate depth ``d_best`` satisfies
   ``|d_best - d_lidar| / d_lidar < 0.1``.
 """
-import pickle
-
 import cv2
 import numpy as np
 import pytest
 import torch
 
-from dfm.geometry import (INVALID_SCORE, depth_bin_centers,
-                          estimate_cur2prev_pnp, gray_feature_map,
+from dfm.geometry import (INVALID_SCORE, depth_bin_centers, gray_feature_map,
                           lidar_depth_map, ncc_plane_sweep, patch_std,
-                          relative_pose, rigid_inverse, rotation_angle_deg)
+                          rigid_inverse, rotation_angle_deg)
 
 K_PLAIN = np.array([[300., 0., 96., 0.], [0., 300., 32., 0.], [0., 0., 1., 0.],
                     [0., 0., 0., 1.]])
@@ -146,25 +143,16 @@ DEPTH_MIN, DEPTH_MAX, NUM_DEPTHS = 2.0, 59.6, 72  # the paper's 1/4 volume
 
 
 @pytest.fixture(scope='module')
-def real_pair(shared_sample_dir):
-    with open(shared_sample_dir / 'kitti_000008_infos.pkl', 'rb') as f:
-        info = pickle.load(f)[0]
-    calib = info['calib']
-    sweep = info['image']['sweeps'][2]
-    assert sweep['data_path'].endswith('000008_03.png')
-    img_cur = cv2.imread(str(shared_sample_dir / '000008.png'))
-    img_prev = cv2.imread(str(shared_sample_dir / '000008_03.png'))
-    points = np.fromfile(
-        shared_sample_dir / 'kitti_000008.bin',
-        dtype=np.float32).reshape(-1, 4)
-    cam2img = calib['P2']
-    lidar2img = cam2img @ calib['R0_rect'] @ calib['Tr_velo_to_cam']
+def real_pair(real_kitti_pair):
+    img_cur, img_prev = real_kitti_pair['img_cur'], real_kitti_pair['img_prev']
+    points, cam2img = real_kitti_pair['points'], real_kitti_pair['cam2img']
+    lidar2img = cam2img @ real_kitti_pair['lidar2cam']
     hw = img_cur.shape[:2]
-    cur2prev_est, est_info = estimate_cur2prev_pnp(
-        img_cur, img_prev, lidar_depth_map(points, lidar2img, hw), cam2img)
+    cur2prev_est = real_kitti_pair['cur2prev_re_estimated']
+    est_info = real_kitti_pair['estimation_info']
     poses = dict(
         identity=np.eye(4),
-        stored=relative_pose(info['image']['cam2global'], sweep['cam2global']),
+        stored=real_kitti_pair['cur2prev_stored'],
         re_estimated=cur2prev_est)
 
     depth_lidar = torch.from_numpy(

@@ -20,7 +20,6 @@ Measured (1/4 resolution, auto-masking on): re-estimated 0.104, stored
 0.212, perturbed 0.249; at 1/2: 0.123, 0.238, 0.259.
 """
 import math
-import pickle
 
 import cv2
 import numpy as np
@@ -28,9 +27,7 @@ import pytest
 import torch
 from scipy import ndimage
 
-from dfm.geometry import (estimate_cur2prev_pnp, lidar_depth_map,
-                          points_to_depth_map, relative_pose, rigid_inverse,
-                          rotation_angle_deg)
+from dfm.geometry import points_to_depth_map, rigid_inverse, rotation_angle_deg
 from dfm.models.pose.photometric import photometric_loss
 from dfm.models.pose.pose_head import PoseFreeHead
 from dfm.models.pose.rotation import pose_matrix, quaternion_to_matrix
@@ -60,24 +57,13 @@ def _pose_diff(pose: np.ndarray, reference: np.ndarray):
 
 
 @pytest.fixture(scope='module')
-def real_pair(shared_sample_dir):
-    with open(shared_sample_dir / 'kitti_000008_infos.pkl', 'rb') as f:
-        info = pickle.load(f)[0]
-    calib = info['calib']
-    sweep = info['image']['sweeps'][2]
-    assert sweep['data_path'].endswith('000008_03.png')
-    img_cur = cv2.imread(str(shared_sample_dir / '000008.png'))
-    img_prev = cv2.imread(str(shared_sample_dir / '000008_03.png'))
-    points = np.fromfile(
-        shared_sample_dir / 'kitti_000008.bin',
-        dtype=np.float32).reshape(-1, 4)
-    cam2img = calib['P2']
-    lidar2cam = calib['R0_rect'] @ calib['Tr_velo_to_cam']
+def real_pair(real_kitti_pair):
+    img_cur, img_prev = real_kitti_pair['img_cur'], real_kitti_pair['img_prev']
+    points, cam2img = real_kitti_pair['points'], real_kitti_pair['cam2img']
+    lidar2cam = real_kitti_pair['lidar2cam']
     full_hw = img_cur.shape[:2]
-    re_estimated, _ = estimate_cur2prev_pnp(
-        img_cur, img_prev, lidar_depth_map(points, cam2img @ lidar2cam,
-                                           full_hw), cam2img)
-    stored = relative_pose(info['image']['cam2global'], sweep['cam2global'])
+    re_estimated = real_kitti_pair['cur2prev_re_estimated']
+    stored = real_kitti_pair['cur2prev_stored']
     poses = dict(
         re_estimated=re_estimated,
         stored=stored,
