@@ -1,0 +1,329 @@
+"""The DfM visualizer: 3D boxes on the image, a bird's-eye view, the depth
+map and the fusion weight map (the paper's Fig. 5).
+
+It is mmdet3d's ``Det3DLocalVisualizer`` (its matplotlib canvas and drawing
+primitives, its vis backends) with box drawing that follows the pixel
+convention of ``projects/DfM/docs/conventions.md``. mmdet3d's
+``draw_proj_bboxes_3d`` is not used: it shifts the projected corners by one
+pixel (``uv - 1``) and projects corners behind the camera, which mirrors
+boxes that cross the image plane; here every edge is clipped to the near
+plane before projection and to the image after it.
+
+The canvas draws pixel ``(u, v)`` (centre at integer coordinates) over the
+square ``[u, u + 1] x [v, v + 1]`` of the matplotlib axes, so points are
+drawn at ``(u + 0.5, v + 0.5)``.
+"""
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+from mmdet3d.registry import VISUALIZERS
+from mmdet3d.structures import CameraInstance3DBoxes
+from mmdet3d.visualization import Det3DLocalVisualizer
+from mmengine.structures import InstanceData
+
+from .drawing import (BOX_EDGES, FOOTPRINT, FRONT_DIAGONALS, add_depth_legend,
+                      class_palette, clip_segments, depth_to_rgb,
+                      map_to_original_image, project_box_edges, weight_to_rgb)
+
+#: Default bird's-eye-view extent ``(x_min, x_max, z_min, z_max)`` in metres
+#: of the camera frame (x right, z forward): the KITTI detection range.
+DEFAULT_BEV_RANGE = (-30.4, 30.4, 0.0, 59.6)
+GT_RGB = (60, 220, 60)
+
+
+def _as_camera_boxes(boxes, name: str) -> CameraInstance3DBoxes:
+    if isinstance(boxes, CameraInstance3DBoxes):
+        return boxes
+    array = np.asarray(boxes, dtype=np.float32)
+    if array.ndim != 2 or array.shape[1] != 7:
+        raise ValueError(f'{name}: expected CameraInstance3DBoxes or an '
+                         '(M, 7) array (x, y, z bottom centre, l, h, w, yaw '
+                         f'in the camera frame), got shape {array.shape}')
+    return CameraInstance3DBoxes(array.reshape(-1, 7))
+
+
+@VISUALIZERS.register_module()
+class DfMLocalVisualizer(Det3DLocalVisualizer):
+    """Visualizer of DfM predictions.
+
+    Args:
+        name (str): Instance name (mmengine's visualizers are named
+            singletons).
+        bev_range (tuple): ``(x_min, x_max, z_min, z_max)`` of the
+            bird's-eye view, metres in the camera frame.
+        bev_pixels_per_metre (float): Scale of the bird's-eye view.
+        line_width (float): Box line width (pixels).
+        **kwargs: Passed to ``Det3DLocalVisualizer`` (``vis_backends``,
+            ``save_dir``, ...).
+    """
+
+    def __init__(self,
+                 name: str = 'dfm_visualizer',
+                 bev_range: Sequence[float] = DEFAULT_BEV_RANGE,
+                 bev_pixels_per_metre: float = 10.0,
+                 line_width: float = 2.0,
+                 **kwargs) -> None:
+        super().__init__(name=name, line_width=line_width, **kwargs)
+        if len(bev_range) != 4 or not (bev_range[0] < bev_range[1]
+                                       and bev_range[2] < bev_range[3]):
+            raise ValueError('bev_range: expected (x_min, x_max, z_min, '
+                             f'z_max) with min < max, got {bev_range}')
+        if not bev_pixels_per_metre > 0:
+            raise ValueError('bev_pixels_per_metre must be positive, got '
+                             f'{bev_pixels_per_metre}')
+        self.bev_range = tuple(float(v) for v in bev_range)
+        self.bev_pixels_per_metre = float(bev_pixels_per_metre)
+
+    def _colors(self, labels: np.ndarray,
+                num_classes: int) -> List[Tuple[int, int, int]]:
+        palette = class_palette(
+            max(num_classes,
+                int(labels.max(initial=0)) + 1))
+        return [palette[int(label)] for label in labels]
+
+    def _draw_segments(self, segments: np.ndarray, colors: list,
+                       line_width: float) -> None:
+        if len(segments) == 0:
+            return
+        # segments are clipped to the pixel area; the clip here only absorbs
+        # rounding at the far borders (the canvas refuses x == width)
+        self.draw_lines(
+            np.clip(segments[..., 0] + 0.5, 0, self.width - 1e-3),
+            np.clip(segments[..., 1] + 0.5, 0, self.height - 1e-3),
+            colors=colors,
+            line_widths=line_width)
+
+    def draw_camera_boxes_3d(
+        self,
+        bboxes_3d: CameraInstance3DBoxes,
+        cam2img: np.ndarray,
+        labels: np.ndarray,
+        scores: Optional[np.ndarray] = None,
+        class_names: Sequence[str] = ()
+    ) -> None:
+        """Draw 3D boxes (edges and front-face diagonals) projected on the
+        image set with ``set_image``, with a ``class score`` tag.
+
+        Args:
+            bboxes_3d: ``(M, 7)`` camera boxes.
+            cam2img: ``(4, 4)`` projection of the image.
+            labels: ``(M,)`` class indices.
+            scores: ``(M,)`` or None.
+            class_names: names of the class indices.
+        """
+        bboxes_3d = _as_camera_boxes(bboxes_3d, 'bboxes_3d')
+        labels = np.asarray(labels, dtype=np.int64).reshape(-1)
+        if len(labels) != len(bboxes_3d):
+            raise ValueError(f'labels: {len(labels)} for {len(bboxes_3d)} '
+                             'boxes')
+        if len(bboxes_3d) == 0:
+            return
+        img_hw = (self.height, self.width)
+        corners = bboxes_3d.corners.numpy()
+        colors = self._colors(labels, len(class_names))
+        diagonals, diagonal_owner = project_box_edges(corners, cam2img, img_hw,
+                                                      FRONT_DIAGONALS)
+        self._draw_segments(diagonals, [colors[i] for i in diagonal_owner],
+                            max(self.line_width / 2, 1))
+        segments, owner = project_box_edges(corners, cam2img, img_hw,
+                                            BOX_EDGES)
+        self._draw_segments(segments, [colors[i] for i in owner],
+                            self.line_width)
+        texts, positions, text_colors = [], [], []
+        for box in np.unique(owner):
+            points = segments[owner == box].reshape(-1, 2)
+            name = (
+                class_names[labels[box]]
+                if labels[box] < len(class_names) else str(labels[box]))
+            texts.append(name if scores is
+                         None else f'{name} {float(scores[box]):.2f}')
+            positions.append(points.min(axis=0) + 0.5)
+            text_colors.append(colors[box])
+        if texts:
+            self.draw_texts(
+                texts,
+                np.array(positions),
+                colors=(255, 255, 255),
+                font_sizes=max(int(self._default_font_size * 0.8), 8),
+                vertical_alignments='bottom',
+                bboxes=[
+                    dict(
+                        facecolor=np.array(c) / 255,
+                        alpha=0.7,
+                        pad=0.5,
+                        edgecolor='none') for c in text_colors
+                ])
+
+    def bev_canvas_shape(self) -> Tuple[int, int]:
+        """``(height, width)`` of the bird's-eye-view image."""
+        x_min, x_max, z_min, z_max = self.bev_range
+        scale = self.bev_pixels_per_metre
+        return (int(round(
+            (z_max - z_min) * scale)), int(round((x_max - x_min) * scale)))
+
+    def bev_pixels(self, xz: np.ndarray) -> np.ndarray:
+        """Camera ``(x, z)`` metres -> bird's-eye-view pixels ``(col,
+        row)`` (x to the right, z up)."""
+        x_min, _, _, z_max = self.bev_range
+        scale = self.bev_pixels_per_metre
+        xz = np.asarray(xz, dtype=np.float64)
+        return np.stack([(xz[..., 0] - x_min) * scale - 0.5,
+                         (z_max - xz[..., 1]) * scale - 0.5], -1)
+
+    def _bev_segments(self,
+                      corners: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Footprint edges and heading ticks of boxes, in BEV pixels,
+        clipped to the canvas."""
+        foot = corners[:, FOOTPRINT][..., [0, 2]]  # (M, 4, 2) x, z
+        centre = foot.mean(axis=1)
+        front = corners[:, [4, 5]][..., [0, 2]].mean(axis=1)
+        ring = np.stack([foot, np.roll(foot, -1, axis=1)], 2)  # (M, 4, 2, 2)
+        heading = np.stack([centre, front], 1)[:, None]  # (M, 1, 2, 2)
+        segments = np.concatenate([ring, heading], 1)
+        owner = np.repeat(np.arange(len(corners)), segments.shape[1])
+        pixels = self.bev_pixels(segments.reshape(-1, 2, 2))
+        height, width = self.bev_canvas_shape()
+        clipped, keep = clip_segments(pixels, (-0.5, width - 0.5),
+                                      (-0.5, height - 0.5))
+        return clipped, owner[keep]
+
+    def draw_bev(
+        self,
+        bboxes_3d: CameraInstance3DBoxes,
+        labels: np.ndarray,
+        cam2img: Optional[np.ndarray] = None,
+        img_width: Optional[int] = None,
+        gt_bboxes_3d: Optional[CameraInstance3DBoxes] = None,
+        class_names: Sequence[str] = ()
+    ) -> np.ndarray:
+        """Bird's-eye view: 10 m range rings, the camera's horizontal field
+        of view (from ``cam2img`` and ``img_width``), ground-truth
+        footprints (green) and predicted footprints with heading ticks
+        (class colours).
+
+        Returns:
+            ``(H_bev, W_bev, 3)`` uint8 RGB (see :meth:`bev_canvas_shape`).
+        """
+        height, width = self.bev_canvas_shape()
+        self.set_image(np.full((height, width, 3), 255, dtype=np.uint8))
+        x_min, x_max, z_min, z_max = self.bev_range
+        angles = np.linspace(0, np.pi, 91)
+        rings = []
+        for radius in np.arange(
+                10.0,
+                np.hypot(max(abs(x_min), abs(x_max)), z_max) + 1e-6, 10.0):
+            arc = np.stack([radius * np.cos(angles), radius * np.sin(angles)],
+                           -1)
+            rings.append(np.stack([arc[:-1], arc[1:]], 1))
+        segments, _ = clip_segments(
+            self.bev_pixels(np.concatenate(rings)), (-0.5, width - 0.5),
+            (-0.5, height - 0.5))
+        self._draw_segments(segments, [(200, 200, 200)] * len(segments), 1)
+        if cam2img is not None and img_width is not None:
+            mat = np.asarray(cam2img, dtype=np.float64)
+            reach = np.hypot(x_max - x_min, z_max - z_min)
+            rays = []
+            for u in (-0.5, img_width - 0.5):
+                # x / z of the viewing ray through column u
+                slope = (u - mat[0, 2]) / mat[0, 0]
+                scale = reach / np.hypot(slope, 1.0)
+                rays.append([[0.0, 0.0], [slope * scale, scale]])
+            segments, _ = clip_segments(
+                self.bev_pixels(np.array(rays)), (-0.5, width - 0.5),
+                (-0.5, height - 0.5))
+            self._draw_segments(segments, [(120, 120, 120)] * len(segments), 1)
+        if gt_bboxes_3d is not None:
+            gt = _as_camera_boxes(gt_bboxes_3d, 'gt_bboxes_3d')
+            if len(gt):
+                segments, _ = self._bev_segments(gt.corners.numpy())
+                self._draw_segments(segments, [GT_RGB] * len(segments),
+                                    self.line_width + 1)
+        legend = ['range rings every 10 m']
+        legend_colors = [(90, 90, 90)]
+        if gt_bboxes_3d is not None:
+            legend.append('ground truth')
+            legend_colors.append(GT_RGB)
+        self.draw_texts(
+            legend,
+            np.array([[8.0, 8.0 + 18.0 * i] for i in range(len(legend))]),
+            colors=legend_colors,
+            font_sizes=11)
+        bboxes_3d = _as_camera_boxes(bboxes_3d, 'bboxes_3d')
+        if len(bboxes_3d):
+            labels = np.asarray(labels, dtype=np.int64).reshape(-1)
+            colors = self._colors(labels, len(class_names))
+            segments, owner = self._bev_segments(bboxes_3d.corners.numpy())
+            self._draw_segments(segments, [colors[i] for i in owner],
+                                self.line_width)
+        return self.get_image()
+
+    def render(self,
+               image: np.ndarray,
+               data_sample,
+               class_names: Sequence[str],
+               cam2img: np.ndarray,
+               depth_range: Tuple[float, float],
+               pred_score_thr: float = 0.3,
+               gt_bboxes_3d: Optional[CameraInstance3DBoxes] = None,
+               fusion_stride: int = 4) -> Dict[str, np.ndarray]:
+        """All the pictures of one DfM prediction, in the original image
+        geometry.
+
+        Args:
+            image: ``(H, W, 3)`` uint8 RGB original current image.
+            data_sample (Det3DDataSample): prediction of ``DfMDetector``
+                (``pred_instances_3d``, ``pred_depth_map``, optionally
+                ``pred_fusion_weight``) with the pipeline's metainfo
+                (``img_aug_mat``, ``flip``).
+            class_names: names of the label indices.
+            cam2img: ``(4, 4)`` projection of the original image.
+            depth_range: ``(min, max)`` depth of the colour map (metres).
+            pred_score_thr: boxes with lower scores are not drawn.
+            gt_bboxes_3d: ground-truth camera boxes for the bird's-eye view.
+            fusion_stride: stride of ``pred_fusion_weight`` on the input
+                image (the depth head's feature stride).
+
+        Returns:
+            dict: ``boxes`` ``(H, W, 3)`` (3D boxes on the image), ``bev``
+            (see :meth:`draw_bev`), ``depth`` ``(H, W, 3)`` (inverse depth,
+            near = bright, grey where nothing was predicted) and, for fused
+            models, ``fusion`` ``(2H, W, 3)``: the stereo weight (white = 1,
+            matching; black = 0, monocular; dark red = not predicted) above
+            the image, as in the paper's Fig. 5. All uint8 RGB.
+        """
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f'image: expected (H, W, 3) RGB, got '
+                             f'{image.shape}')
+        meta = data_sample.metainfo
+        if meta.get('flip', False):
+            raise ValueError('render: the prediction is of a flipped input; '
+                             'the pictures are drawn in the original image')
+        ori_hw = image.shape[:2]
+        aug = np.asarray(meta['img_aug_mat'][0], dtype=np.float64)
+        pred: InstanceData = data_sample.pred_instances_3d
+        keep = (pred.scores_3d >= pred_score_thr).cpu().numpy()
+        boxes = pred.bboxes_3d[keep]
+        labels = pred.labels_3d.cpu().numpy()[keep]
+        scores = pred.scores_3d.cpu().numpy()[keep]
+        boxes = CameraInstance3DBoxes(boxes.tensor.cpu())
+
+        self.set_image(image)
+        self.draw_camera_boxes_3d(boxes, cam2img, labels, scores, class_names)
+        out = dict(boxes=self.get_image())
+        out['bev'] = self.draw_bev(boxes, labels, cam2img, ori_hw[1],
+                                   gt_bboxes_3d, class_names)
+        depth = data_sample.pred_depth_map.cpu().numpy()
+        depth, valid = map_to_original_image(depth, aug, ori_hw)
+        out['depth'] = add_depth_legend(
+            depth_to_rgb(depth, valid, depth_range), depth_range)
+        if 'pred_fusion_weight' in data_sample:
+            weight, valid = map_to_original_image(
+                data_sample.pred_fusion_weight.cpu().numpy(),
+                aug,
+                ori_hw,
+                stride=fusion_stride,
+                valid_hw=tuple(data_sample.pred_depth_map.shape))
+            out['fusion'] = np.concatenate(
+                [weight_to_rgb(weight, valid), image], axis=0)
+        return out

@@ -1,0 +1,228 @@
+"""Detect 3D objects in your own frames with DfM.
+
+Two frames (or more preceding ones)::
+
+    python tools/demo.py CUR_IMG PREV_IMG [PREV_IMG ...] \\
+        --cam2img CALIB --pose POSE --config CFG --checkpoint CKPT \\
+        --out-dir OUT [--score-thr 0.3] [--device cpu]
+
+A folder of consecutive frames, processed as a sequence (each frame with its
+predecessor; the first frame, which has none, in the static-camera fallback:
+the current image stands in with the identity motion)::
+
+    python tools/demo.py FRAMES_DIR --cam2img CALIB --pose pose.txt ...
+
+CALIB: a KITTI calibration file (its ``P2``, or ``--calib-key``), or a JSON /
+text file with a 3x3 ``K``, 3x4 ``P`` or 4x4 matrix.
+
+POSE (``dfm.apis.inputs`` documents the formats):
+
+- two frames: a ``cur2prev`` matrix (4x4 or 3x4 ``[R|t]``, text or JSON; N
+  stacked 4x4 for N preceding frames), or camera poses ``cam2global`` as
+  KITTI ``pose.txt`` lines of 12 values: either exactly the current frame's
+  line followed by each preceding frame's, or a whole ``pose.txt`` with
+  ``--frame F`` (0-based line of the current frame) and ``--frame-offsets
+  K ...`` (preceding frame ``i`` is line ``F - K_i``; default 1, 2, ...);
+- a folder: a ``pose.txt`` (or JSON ``cam2global`` list) with one pose per
+  image in name order, the first image at line ``--frame`` (default 0).
+
+POSE may be left out only for configs whose model does not read it
+(pose-free or mono-only); otherwise the run stops with an error.
+
+Outputs (``NAME`` = image file stem): ``OUT/kitti/NAME.txt`` (KITTI result
+lines), ``OUT/preds/NAME.json`` (boxes, scores, 2D boxes, the geometry
+used), ``OUT/vis/NAME_boxes.png`` (3D boxes on the image),
+``NAME_bev.png`` (bird's-eye view, with ``--gt-label`` boxes in green),
+``NAME_depth.png`` (predicted depth) and ``NAME_fusion.png`` (stereo weight
+above the image, the paper's Fig. 5; fused models only). ``--score-thr``
+selects the boxes drawn; the text files hold every detection.
+"""
+import argparse
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+from mmengine.config import Config, DictAction
+from tqdm import tqdm
+
+from dfm.apis import (DfMInferencer, read_cam2img, read_pose_file,
+                      select_cur2prev)
+from dfm.datasets.converters.kitti_io import read_label
+
+IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp')
+
+
+def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description='DfM 3D detection on your own frames',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__)
+    parser.add_argument(
+        'images',
+        nargs='+',
+        help='CUR_IMG PREV_IMG [PREV_IMG ...], or one folder of consecutive '
+        'frames')
+    parser.add_argument(
+        '--cam2img', required=True, help='intrinsics file (CALIB)')
+    parser.add_argument(
+        '--calib-key',
+        default='P2',
+        help='projection used from a KITTI calibration file')
+    parser.add_argument(
+        '--pose',
+        help='ego-motion file (POSE); optional for pose-free '
+        'configs')
+    parser.add_argument(
+        '--frame',
+        type=int,
+        help='line of the current frame (two frames) or of the first image '
+        '(folder) in a pose.txt')
+    parser.add_argument(
+        '--frame-offsets',
+        type=int,
+        nargs='+',
+        help='offset k of each preceding frame (two frames: its pose.txt '
+        'line is --frame - k; folder: frame i uses frame i - k). Default: '
+        '1, 2, ...')
+    parser.add_argument('--config', required=True, help='model config')
+    parser.add_argument(
+        '--checkpoint',
+        help='checkpoint; without it the model runs with random weights')
+    parser.add_argument('--out-dir', required=True, help='output folder')
+    parser.add_argument(
+        '--score-thr', type=float, default=0.3, help='score of boxes drawn')
+    parser.add_argument('--device', default=None, help='e.g. cpu, cuda:0')
+    parser.add_argument(
+        '--gt-label',
+        help='KITTI label file of the current frame, drawn in the '
+        "bird's-eye view (two-frame mode)")
+    parser.add_argument(
+        '--cfg-options',
+        nargs='+',
+        action=DictAction,
+        help='override config settings, key=value')
+    return parser.parse_args(argv)
+
+
+def _check_offsets(offsets: Optional[List[int]]) -> None:
+    if offsets is not None and any(k < 1 for k in offsets):
+        raise ValueError(f'--frame-offsets must be >= 1, got {offsets}')
+
+
+def _pair_inputs(args, cam2img) -> List[dict]:
+    """The single sample of the two-frame mode."""
+    cur, prevs = args.images[0], args.images[1:]
+    if not prevs:
+        raise ValueError('give the current image and at least one preceding '
+                         'image (or one folder of frames)')
+    for path in args.images:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f'image not found: {path}')
+    item = dict(img=cur, prev_imgs=prevs, cam2img=cam2img)
+    if args.frame_offsets is not None:
+        item['frame_offsets'] = args.frame_offsets
+    if args.pose is not None:
+        kind, poses = read_pose_file(args.pose)
+        item['cur2prev'] = select_cur2prev(kind, poses, len(prevs), args.frame,
+                                           args.frame_offsets, args.pose)
+    elif args.frame is not None:
+        raise ValueError('--frame needs --pose')
+    if args.gt_label is not None:
+        label = read_label(args.gt_label)
+        keep = label['name'] != 'DontCare'
+        item['gt_bboxes_3d'] = [[*loc, *dims, rot] for loc, dims, rot in zip(
+            label['location'][keep], label['dimensions'][keep],
+            label['rotation_y'][keep])]
+    return [item]
+
+
+def _sequence_inputs(args, cam2img) -> List[dict]:
+    """One sample per image of a folder (name order): frame i with the
+    frames i - k (k in --frame-offsets, default 1), clamped to the first
+    frame; the first frame in the static-camera fallback."""
+    folder = Path(args.images[0])
+    frames = sorted(p for p in folder.iterdir()
+                    if p.suffix.lower() in IMAGE_SUFFIXES)
+    if len(frames) < 2:
+        raise ValueError(f'{folder}: a sequence needs at least 2 images '
+                         f'({", ".join(IMAGE_SUFFIXES)}), found '
+                         f'{len(frames)}')
+    if args.gt_label is not None:
+        raise ValueError('--gt-label applies to the two-frame mode')
+    offsets = args.frame_offsets or [1]
+    poses = None
+    first_line = args.frame or 0
+    if args.pose is not None:
+        kind, poses = read_pose_file(args.pose)
+        if kind != 'cam2global':
+            raise ValueError(
+                f'{args.pose}: a sequence needs camera poses (pose.txt lines '
+                'or a JSON cam2global list), not cur2prev matrices')
+        if len(poses) < first_line + len(frames):
+            raise ValueError(
+                f'{args.pose}: {len(poses)} poses, but {len(frames)} images '
+                f'starting at line {first_line} need '
+                f'{first_line + len(frames)}')
+    elif args.frame is not None:
+        raise ValueError('--frame needs --pose')
+    inputs = []
+    for i, frame in enumerate(frames):
+        item = dict(img=str(frame), cam2img=cam2img)
+        if i > 0:
+            prev_ids = [max(i - k, 0) for k in offsets]
+            item['prev_imgs'] = [str(frames[j]) for j in prev_ids]
+            item['frame_offsets'] = [i - j for j in prev_ids]
+            if poses is not None:
+                item['cur2prev'] = select_cur2prev('cam2global', poses,
+                                                   len(prev_ids),
+                                                   first_line + i,
+                                                   item['frame_offsets'],
+                                                   args.pose)
+        inputs.append(item)
+    return inputs
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_offsets(args.frame_offsets)
+    cam2img = read_cam2img(args.cam2img, args.calib_key)
+    sequence = len(args.images) == 1 and Path(args.images[0]).is_dir()
+    if sequence:
+        inputs = _sequence_inputs(args, cam2img)
+    else:
+        inputs = _pair_inputs(args, cam2img)
+    cfg = Config.fromfile(args.config)
+    if args.cfg_options is not None:
+        cfg.merge_from_dict(args.cfg_options)
+    inferencer = DfMInferencer(cfg, args.checkpoint, device=args.device)
+    if not inferencer.pose_required:
+        print('the model of this config does not read the ego-motion; '
+              'preceding frames get the identity placeholder')
+    iterator = tqdm(inputs, desc='DfM', unit='frame') if sequence else inputs
+    for item in iterator:
+        result = inferencer(
+            item, out_dir=args.out_dir,
+            pred_score_thr=args.score_thr)['predictions'][0]
+        shown = sum(s >= args.score_thr for s in result['scores_3d'])
+        message = (f'{result["name"]}: {len(result["scores_3d"])} '
+                   f'detections ({shown} with score >= {args.score_thr})')
+        if sequence:
+            iterator.write(message)
+        else:
+            print(message)
+    out = Path(args.out_dir)
+    print(f'results: {out / "kitti"}, {out / "preds"}; pictures: '
+          f'{out / "vis"}')
+    return 0
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = parse_args(argv)
+    try:
+        return run(args)
+    except (ValueError, FileNotFoundError) as err:
+        print(f'demo.py: error: {err}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())
