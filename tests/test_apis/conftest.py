@@ -25,15 +25,9 @@ SMALL_P2 = np.array([[144.30754, 0.0, 121.81186, 8.971456],
 
 
 @pytest.fixture(autouse=True)
-def single_thread_mmdet3d_scope():
-    """mmdet3d's registry scope, and one intra-op thread: on the shared
-    2-core test machine OpenMP's spinning threads make the model ~20x
-    slower than one thread."""
+def mmdet3d_scope():
+    """mmdet3d's registry scope, as configs set it."""
     init_default_scope('mmdet3d')
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope='session')

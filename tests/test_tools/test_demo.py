@@ -31,16 +31,6 @@ SMALL_P2 = [[144.30754, 0.0, 121.81186, 8.971456],
             [0.0, 0.0, 1.0, 0.002745884]]
 
 
-@pytest.fixture(autouse=True)
-def single_thread():
-    """One intra-op thread (the shared 2-core test machine: OpenMP's
-    spinning threads make the model ~20x slower)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope='module')
 def demo_main():
     spec = importlib.util.spec_from_file_location('dfm_tools_demo',

@@ -22,16 +22,6 @@ BEV_HW = (76, 72)  # tiny config: 0.8 m cells over y +-30.4, x [2, 59.6]
 CAR = 2
 
 
-@pytest.fixture(autouse=True)
-def single_thread():
-    """One intra-op thread: OpenMP's spinning threads slow these small ops
-    down several-fold on the shared 2-core test machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope='module')
 def cfg() -> Config:
     init_default_scope('mmdet3d')

@@ -5,7 +5,6 @@ from pathlib import Path
 from typing import Callable, List
 
 import pytest
-import torch
 from mmengine.config import Config
 from mmengine.dataset import pseudo_collate
 from mmengine.registry import init_default_scope
@@ -19,16 +18,9 @@ SYNTHETIC_SCALE = 0.2
 
 
 @pytest.fixture(autouse=True)
-def single_thread_mmdet3d_scope():
-    """mmdet3d's registry scope (as configs set it), and one intra-op
-    thread: on the shared 2-core test machine OpenMP's spin-waiting threads
-    make the tiny model's convolutions ~20x slower than one thread
-    (measured: 30 s vs 1.3 s per training step)."""
+def mmdet3d_scope():
+    """mmdet3d's registry scope, as configs set it."""
     init_default_scope('mmdet3d')
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope='session')
