@@ -1,12 +1,15 @@
 """DfMFeatureNeck (SPP + U-Net) on DfMResNet, and mmdet's ATSSHead on its
 semantic pyramid: output contract, stride alignment, gradients, batch
 invariance, parameter counts and the auxiliary 2D loss."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 from mmdet3d.registry import MODELS
 from mmdet.structures import DetDataSample
+from mmengine.config import Config
 from mmengine.registry import DefaultScope
 from mmengine.structures import InstanceData
 from torch import nn
@@ -17,51 +20,13 @@ from dfm.models.necks.feature_neck import (DfMFeatureNeck,
                                            spp_upsample_aligned,
                                            upsample2x_aligned)
 
-# The auxiliary 2D head of the paper: mmdet's ATSSHead, one square anchor
-# per position of 8 * stride = 32..512 pixels on the strides 4..64 pyramid;
-# focal 1.0 / GIoU 2.0 / centerness 1.0. The nested types carry the mmdet
-# scope because they are built while mmdet3d is the default scope.
-ATSS_HEAD = dict(
-    type='mmdet.ATSSHead',
-    num_classes=3,
-    in_channels=64,
-    stacked_convs=2,
-    feat_channels=64,
-    norm_cfg=dict(type='GN', num_groups=32, requires_grad=True),
-    anchor_generator=dict(
-        type='mmdet.AnchorGenerator',
-        ratios=[1.0],
-        octave_base_scale=8,
-        scales_per_octave=1,
-        strides=[4, 8, 16, 32, 64]),
-    bbox_coder=dict(
-        type='mmdet.DeltaXYWHBBoxCoder',
-        target_means=[0.0, 0.0, 0.0, 0.0],
-        target_stds=[0.1, 0.1, 0.2, 0.2]),
-    loss_cls=dict(
-        type='mmdet.FocalLoss',
-        use_sigmoid=True,
-        gamma=2.0,
-        alpha=0.25,
-        loss_weight=1.0),
-    loss_bbox=dict(type='mmdet.GIoULoss', loss_weight=2.0),
-    loss_centerness=dict(
-        type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=1.0),
-    train_cfg=dict(
-        assigner=dict(
-            type='mmdet.ATSSAssigner',
-            topk=9,
-            iou_calculator=dict(type='mmdet.BboxOverlaps2D')),
-        sampler=dict(type='mmdet.PseudoSampler'),
-        allowed_border=-1,
-        pos_weight=-1,
-        debug=False),
-    test_cfg=dict(
-        nms_pre=1000,
-        min_bbox_size=0,
-        score_thr=0.05,
-        nms=dict(type='nms', iou_threshold=0.6),
-        max_per_img=100))
+# The auxiliary 2D head of the paper config: mmdet's ATSSHead, one square
+# anchor per position of 8 * stride = 32..512 pixels on the strides 4..64
+# pyramid; focal 1.0 / GIoU 2.0 / centerness 1.0.
+ATSS_HEAD = Config.fromfile(
+    str(
+        Path(__file__).resolve().parents[3] / 'configs' / '_base_' / 'models' /
+        'dfm.py')).model.aux_2d_head
 
 
 def _small_model() -> tuple:
