@@ -76,23 +76,27 @@ test_pipeline = [
     dict(type='PackDfMInputs', keys=['img', 'depth_map', 'fg_mask']),
 ]
 
+# What the train, val and test splits share.
+dataset_common = dict(
+    type=dataset_type,
+    data_root=data_root,
+    data_prefix=data_prefix,
+    num_prev_frames=num_prev_frames,
+    modality=input_modality,
+    metainfo=metainfo,
+    box_type_3d='Camera',
+    backend_args=backend_args)
+
 train_dataloader = dict(
     batch_size=1,
     num_workers=2,
     persistent_workers=True,
     sampler=dict(type='DefaultSampler', shuffle=True),
     dataset=dict(
-        type=dataset_type,
-        data_root=data_root,
+        dataset_common,
         ann_file='kitti_infos_train.pkl',
-        data_prefix=data_prefix,
-        num_prev_frames=num_prev_frames,
         pipeline=train_pipeline,
-        modality=input_modality,
-        metainfo=metainfo,
-        test_mode=False,
-        box_type_3d='Camera',
-        backend_args=backend_args))
+        test_mode=False))
 val_dataloader = dict(
     batch_size=1,
     num_workers=2,
@@ -100,17 +104,10 @@ val_dataloader = dict(
     drop_last=False,
     sampler=dict(type='DefaultSampler', shuffle=False),
     dataset=dict(
-        type=dataset_type,
-        data_root=data_root,
+        dataset_common,
         ann_file='kitti_infos_val.pkl',
-        data_prefix=data_prefix,
-        num_prev_frames=num_prev_frames,
         pipeline=test_pipeline,
-        modality=input_modality,
-        metainfo=metainfo,
-        test_mode=True,
-        box_type_3d='Camera',
-        backend_args=backend_args))
+        test_mode=True))
 test_dataloader = val_dataloader
 
 val_evaluator = [
