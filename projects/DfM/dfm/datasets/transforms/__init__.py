@@ -1,3 +1,4 @@
 from .augmentation import *  # noqa: F401,F403
 from .formatting import *  # noqa: F401,F403
 from .loading import *  # noqa: F401,F403
+from .pose_noise import *  # noqa: F401,F403

@@ -234,8 +234,9 @@ def _apply_pixel_matrix(results: dict,
         ]
         if 'lidar2cam' in results:
             results['lidar2cam'] = MIRROR_X @ results['lidar2cam']
-        if 'cur2prev' in results:
-            results['cur2prev'] = MIRROR_X @ results['cur2prev'] @ MIRROR_X
+        for key in ('cur2prev', 'cur2prev_exact'):
+            if key in results:
+                results[key] = MIRROR_X @ results[key] @ MIRROR_X
         if 'gt_bboxes_3d' in results:
             boxes_3d = results['gt_bboxes_3d']
             if isinstance(boxes_3d, CameraInstance3DBoxes):
