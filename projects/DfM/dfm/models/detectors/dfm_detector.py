@@ -22,6 +22,25 @@ Architecture"), for any batch size:
    ``P_geo`` is ``P_stereo`` (``P_mono`` in ``mode='mono_only'``, which has
    no stereo path).
 
+Ego-motion (``pose_head``, optional, a ``PoseFreeHead``; paper §4.4): the
+head reads the last backbone stage of the current and of each preceding
+frame and predicts ``cur2prev``, which the cost volume then uses:
+
+- ``'pose_free'``: the predicted pose replaces the dataset's; no pose is
+  read from the metainfo at test time (when present it is only the target of
+  an optional ``loss_pose``), and frames with ``pose_valid=False`` are warped
+  with the predicted pose like any other.
+- ``'refine'``: the prediction is a correction composed with the given
+  metainfo ``cur2prev`` (``pose_valid=False`` placeholders pass through
+  unchanged and stay invalid).
+
+The head is trained by its own losses only (the self-supervised
+photometric loss on the current frame's predicted depth, and/or the L1
+pose loss against metainfo ``cur2prev_exact`` when present, else
+``cur2prev``): the pose handed to the cost volume is detached, so the depth
+and detection losses do not move it. Predictions then carry
+``pred_cur2prev`` (N, 4, 4).
+
 Geometry per sample comes from the metainfo of the data pipeline
 (``projects/DfM/docs/conventions.md``): ``cam2img`` (N+1 frames, augmented),
 ``cur2prev`` (N), ``pose_valid`` (N; all True when absent), ``img_shape``.
@@ -68,6 +87,7 @@ from mmengine.structures import InstanceData
 from torch import Tensor
 
 from ..lifting.voxel_lifting import BEV2CAM
+from ..pose.photometric import denormalize_images
 
 # Corners nearer than this (metres of depth) make a 3D box's image
 # projection unbounded; such boxes give no 2D target.
@@ -164,6 +184,9 @@ class DfMDetector(Base3DDetector):
             are passed to it).
         cost_volume (dict, optional): ``TemporalCostVolume``; required
             unless ``mode='mono_only'`` (then not built).
+        pose_head (dict, optional): ``PoseFreeHead`` (``'pose_free'`` or
+            ``'refine'``) on the last backbone stage; None: the metainfo
+            ``cur2prev`` is used as given.
         aux_2d_head (dict, optional): Auxiliary 2D head on the current
             frame's semantic pyramid (e.g. ``mmdet.ATSSHead`` with its own
             ``train_cfg``), trained on the 2D boxes of the projected 3D
@@ -187,6 +210,7 @@ class DfMDetector(Base3DDetector):
                  bev_backbone: ConfigType,
                  bbox_head: ConfigType,
                  cost_volume: OptConfigType = None,
+                 pose_head: OptConfigType = None,
                  aux_2d_head: OptConfigType = None,
                  train_cfg: OptConfigType = None,
                  test_cfg: OptConfigType = None,
@@ -218,6 +242,11 @@ class DfMDetector(Base3DDetector):
         self.bbox_head = MODELS.build(bbox_head)
         self.aux_2d_head = MODELS.build(
             aux_2d_head) if aux_2d_head is not None else None
+        if pose_head is not None and not self.with_stereo:
+            raise ValueError("DfMDetector: mode 'mono_only' uses no "
+                             'ego-motion: pose_head must be None')
+        self.pose_head = MODELS.build(
+            pose_head) if pose_head is not None else None
         self.train_cfg = train_cfg
         self.test_cfg = test_cfg
         self._check_consistency()
@@ -289,16 +318,37 @@ class DfMDetector(Base3DDetector):
                 'multi-frame pipeline and PackDfMInputs provide it)')
         return sample.metainfo[key]
 
+    @property
+    def pose_free(self) -> bool:
+        """Whether the ego-motion is predicted without any given pose."""
+        return self.pose_head is not None and self.pose_head.mode == \
+            'pose_free'
+
+    @staticmethod
+    def _meta_poses(sample, key: str, num_prev: int) -> np.ndarray:
+        motion = np.asarray(DfMDetector._meta(sample, key), dtype=np.float64)
+        if motion.shape != (num_prev, 4, 4):
+            raise ValueError(f'DfMDetector: metainfo {key} must be '
+                             f'({num_prev}, 4, 4), got {motion.shape}')
+        return motion
+
     def _batch_geometry(self, batch_data_samples: SampleList, num_frames: int,
                         device: torch.device) -> dict:
         """Per-sample metainfo stacked into tensors.
 
         Returns:
             dict: ``cam2img`` (B, F, 4, 4) float64 (F = ``num_frames``, the
-            frames used), ``cur2prev`` (B, F - 1, 4, 4) float64,
-            ``pose_valid`` (B, F - 1) bool and ``img_shape`` (B, 2) long.
+            frames used), ``img_shape`` (B, 2) long and, for F > 1,
+            ``static_camera`` (B,) bool, ``pose_valid`` (B, F - 1) bool
+            (all True when absent) and ``cur2prev`` (B, F - 1, 4, 4) float64
+            (the given pose; absent in ``'pose_free'`` mode, where
+            ``pose_target`` holds it when every sample has one, for the
+            pose loss). ``cur2prev_exact`` (B, F - 1, 4, 4), when every
+            sample's metainfo has it, is the pose loss target.
         """
-        cam2img, cur2prev, pose_valid, img_shape = [], [], [], []
+        num_prev = num_frames - 1
+        cam2img, img_shape, static, valid = [], [], [], []
+        poses = dict(cur2prev=[], cur2prev_exact=[])
         for sample in batch_data_samples:
             mats = np.asarray(self._meta(sample, 'cam2img'), dtype=np.float64)
             per_frame = mats.ndim == 3 and mats.shape[1:] == (4, 4)
@@ -309,32 +359,62 @@ class DfMDetector(Base3DDetector):
                     f'{mats.shape}')
             cam2img.append(mats[:num_frames])
             img_shape.append(tuple(self._meta(sample, 'img_shape'))[:2])
-            if num_frames > 1:
-                motion = np.asarray(
-                    self._meta(sample, 'cur2prev'), dtype=np.float64)
-                if motion.shape != (num_frames - 1, 4, 4):
-                    raise ValueError(
-                        'DfMDetector: metainfo cur2prev must be '
-                        f'({num_frames - 1}, 4, 4), got {motion.shape}')
-                valid = np.asarray(
-                    sample.metainfo.get('pose_valid',
-                                        np.ones(num_frames - 1, bool)),
-                    dtype=bool)
-                if valid.shape != (num_frames - 1, ):
-                    raise ValueError(
-                        'DfMDetector: metainfo pose_valid must be '
-                        f'({num_frames - 1},), got {valid.shape}')
-                cur2prev.append(motion)
-                pose_valid.append(valid)
+            if num_prev == 0:
+                continue
+            static.append(bool(sample.metainfo.get('static_camera', False)))
+            flags = np.asarray(
+                sample.metainfo.get('pose_valid', np.ones(num_prev, bool)),
+                dtype=bool)
+            if flags.shape != (num_prev, ):
+                raise ValueError('DfMDetector: metainfo pose_valid must be '
+                                 f'({num_prev},), got {flags.shape}')
+            valid.append(flags)
+            for key, values in poses.items():
+                if key in sample.metainfo or (key == 'cur2prev'
+                                              and not self.pose_free):
+                    values.append(self._meta_poses(sample, key, num_prev))
         geometry = dict(
             cam2img=torch.as_tensor(np.stack(cam2img), device=device),
             img_shape=torch.as_tensor(img_shape, device=device))
-        if num_frames > 1:
-            geometry['cur2prev'] = torch.as_tensor(
-                np.stack(cur2prev), device=device)
-            geometry['pose_valid'] = torch.as_tensor(
-                np.stack(pose_valid), device=device)
+        if num_prev == 0:
+            return geometry
+        geometry['static_camera'] = torch.as_tensor(static, device=device)
+        geometry['pose_valid'] = torch.as_tensor(
+            np.stack(valid), device=device)
+        for key, values in poses.items():
+            if len(values) == len(batch_data_samples):
+                geometry[key] = torch.as_tensor(
+                    np.stack(values), device=device)
+        if self.pose_free and 'cur2prev' in geometry:
+            geometry['pose_target'] = geometry.pop('cur2prev')
         return geometry
+
+    def _predict_pose(self, backbone_feats: Tensor, geometry: dict) -> dict:
+        """Run the pose head; put its ``cur2prev`` into ``geometry``.
+
+        Args:
+            backbone_feats (Tensor): (B, F, C, h', w') last backbone stage
+                of the used frames, current first.
+            geometry (dict): from :meth:`_batch_geometry`, updated in place:
+                ``cur2prev`` becomes the detached prediction (and, in
+                ``'pose_free'`` mode, ``pose_valid`` all True); the given
+                pose is kept as ``cur2prev_given``.
+
+        Returns:
+            dict: the head's raw output and ``cur2prev_pred`` (B, F - 1, 4,
+            4) float64, differentiable.
+        """
+        given = geometry.get('cur2prev')
+        pred = self.pose_head(backbone_feats[:, 0], backbone_feats[:, 1:])
+        cur2prev_pred = self.pose_head.decode(pred, given,
+                                              geometry['static_camera'],
+                                              geometry['pose_valid'])
+        if given is not None:
+            geometry['cur2prev_given'] = given
+        if self.pose_free:
+            geometry['pose_valid'] = torch.ones_like(geometry['pose_valid'])
+        geometry['cur2prev'] = cur2prev_pred.detach()
+        return dict(pred, cur2prev_pred=cur2prev_pred)
 
     def _stereo_warp(self, prev_geo: Tensor, geometry: dict) -> Tensor:
         """Preceding features warped to every depth and averaged over the
@@ -369,7 +449,8 @@ class DfMDetector(Base3DDetector):
             coarse logits, ``depth_prob`` (B, D, h, w), ``fusion_weight``
             (B, D, h, w) or None, ``p_mono`` / ``p_stereo`` (B, C_p, D, h,
             w) or None, ``sem_pyramid`` (current frame's levels) or None,
-            ``img_hw`` (H, W) of the batch and ``geometry``.
+            ``pose`` (see :meth:`_predict_pose`) or None, ``img_hw`` (H, W)
+            of the batch and ``geometry``.
         """
         imgs = batch_inputs_dict.get('imgs')
         if not isinstance(imgs, Tensor) or imgs.dim() != 5:
@@ -395,7 +476,12 @@ class DfMDetector(Base3DDetector):
             outputs.append('sem_pyramid')
         current = None if used == 1 else torch.arange(
             0, batch * used, used, device=imgs.device)
-        feats = self.neck([frames, *self.backbone(frames)],
+        backbone_feats = self.backbone(frames)
+        pose = None
+        if self.pose_head is not None:
+            pose = self._predict_pose(
+                backbone_feats[-1].unflatten(0, (batch, used)), geometry)
+        feats = self.neck([frames, *backbone_feats],
                           outputs=outputs,
                           semantic_index=current)
         geo = feats['geo'].unflatten(0, (batch, used))
@@ -426,6 +512,7 @@ class DfMDetector(Base3DDetector):
             p_mono=p_mono,
             p_stereo=p_stereo,
             sem_pyramid=sem_pyramid,
+            pose=pose,
             img_hw=tuple(imgs.shape[-2:]),
             geometry=geometry)
 
@@ -548,7 +635,49 @@ class DfMDetector(Base3DDetector):
                 f'{name}_2d': value
                 for name, value in losses_2d.items()
             })
+        if self.pose_head is not None:
+            losses.update(self._pose_losses(batch_inputs_dict['imgs'], feats))
         return losses
+
+    def _pose_losses(self, imgs: Tensor, feats: dict) -> Dict[str, Tensor]:
+        """Losses of the pose head (see :class:`PoseFreeHead`).
+
+        The photometric loss synthesizes the current view from the
+        preceding images (the preprocessor's normalization undone) with the
+        current frame's predicted depth at image resolution (without
+        gradient when the head detaches it).
+        """
+        geometry = feats['geometry']
+        kwargs = dict(
+            cur2prev=geometry.get('cur2prev_given'),
+            pose_valid=geometry['pose_valid'],
+            static_camera=geometry['static_camera'],
+            img_shape=geometry['img_shape'])
+        if self.pose_head.loss_pose_cfg is not None:
+            target = geometry.get('cur2prev_exact',
+                                  geometry.get('pose_target'))
+            if target is None:
+                raise ValueError(
+                    'DfMDetector: the pose head\'s loss_pose needs a target '
+                    'pose: metainfo cur2prev_exact (or, in pose_free mode, '
+                    'cur2prev) for every sample')
+            kwargs['gt_cur2prev'] = target
+        photometric = self.pose_head.loss_photometric_cfg
+        if photometric is not None:
+            num_frames = geometry['cam2img'].shape[1]
+            with torch.set_grad_enabled(not photometric['detach_depth']):
+                depth = self.depth_head.predict_depth_map(
+                    feats['depth_logits'], feats['img_hw'])
+            preprocessor = self.data_preprocessor
+            kwargs.update(
+                imgs=denormalize_images(imgs[:, :num_frames],
+                                        preprocessor.mean.flatten().tolist(),
+                                        preprocessor.std.flatten().tolist()),
+                depth=depth,
+                cam2img=geometry['cam2img'])
+        pose = feats['pose']
+        return self.pose_head.loss_by_feat(pose, pose['cur2prev_pred'],
+                                           **kwargs)
 
     def predict(self, batch_inputs_dict: dict, batch_data_samples: SampleList,
                 **kwargs) -> SampleList:
@@ -558,9 +687,10 @@ class DfMDetector(Base3DDetector):
             list[Det3DDataSample]: The input samples with
             ``pred_instances_3d`` (``bboxes_3d`` CameraInstance3DBoxes in the
             sample's camera frame, ``scores_3d``, ``labels_3d``), an empty
-            ``pred_instances``, ``pred_depth_map`` (H, W) and, unless the
-            fusion is 'shared', ``pred_fusion_weight`` (h, w), cropped to
-            each sample's ``img_shape``.
+            ``pred_instances``, ``pred_depth_map`` (H, W), unless the fusion
+            is 'shared', ``pred_fusion_weight`` (h, w), cropped to each
+            sample's ``img_shape``, and with a pose head ``pred_cur2prev``
+            (N, 4, 4) float64.
         """
         feats = self.extract_feat(batch_inputs_dict, batch_data_samples)
         metas = [sample.metainfo for sample in batch_data_samples]
@@ -581,6 +711,8 @@ class DfMDetector(Base3DDetector):
         for i, sample in enumerate(batch_data_samples):
             height, width = (int(v) for v in feats['geometry']['img_shape'][i])
             sample.pred_depth_map = depth[i, :height, :width]
+            if feats['pose'] is not None:
+                sample.pred_cur2prev = feats['geometry']['cur2prev'][i]
             if weight_map is not None:
                 sample.pred_fusion_weight = weight_map[
                     i, :-(-height // stride), :-(-width // stride)]
@@ -593,8 +725,9 @@ class DfMDetector(Base3DDetector):
         Returns:
             dict: ``cls_scores``, ``bbox_preds``, ``dir_cls_preds`` (lists
             over BEV levels, each (B, A * K, ny, nx)), ``depth_logits``
-            (B, D, h, w), ``fusion_weight`` (B, D, h, w) or None and, with
-            the auxiliary head, ``outs_2d`` (its forward outputs).
+            (B, D, h, w), ``fusion_weight`` (B, D, h, w) or None, with the
+            auxiliary head ``outs_2d`` (its forward outputs) and with a
+            pose head ``cur2prev`` (B, N, 4, 4).
         """
         feats = self.extract_feat(batch_inputs_dict, batch_data_samples)
         cls_scores, bbox_preds, dir_cls_preds = self.bbox_head(
@@ -607,6 +740,8 @@ class DfMDetector(Base3DDetector):
             fusion_weight=feats['fusion_weight'])
         if self.aux_2d_head is not None:
             outs['outs_2d'] = self.aux_2d_head(feats['sem_pyramid'])
+        if feats['pose'] is not None:
+            outs['cur2prev'] = feats['pose']['cur2prev_pred']
         return outs
 
 

@@ -1,0 +1,158 @@
+"""DfMDetector with a PoseFreeHead: pose-free inference without any pose,
+refinement of a given pose, the pose losses and their gradients, static
+camera and unknown-pose samples, and refused configurations."""
+import copy
+
+import numpy as np
+import pytest
+import torch
+from mmdet3d.registry import MODELS
+
+from dfm.geometry import check_rigid
+
+POSE_HEAD = dict(
+    type='PoseFreeHead',
+    in_channels=32,
+    squeeze_channels=16,
+    mid_channels=16,
+    loss_pose=None,
+    loss_photometric=dict())
+
+
+def build(cfg, mode: str, **head):
+    cfg = copy.deepcopy(cfg)
+    cfg.model.pose_head = dict(POSE_HEAD, mode=mode, **head)
+    torch.manual_seed(0)
+    model = MODELS.build(cfg.model)
+    model.init_weights()
+    return model
+
+
+def scalar(value) -> torch.Tensor:
+    return sum(value) if isinstance(value, (list, tuple)) else value
+
+
+def without_pose(packed: dict) -> dict:
+    """The sample with no ego-motion at all in its metainfo."""
+    sample = copy.deepcopy(packed)
+    del sample['data_samples'].cur2prev
+    assert 'cur2prev' not in sample['data_samples'].metainfo
+    return sample
+
+
+def test_pose_free_predicts_without_any_pose(tiny_cfg, packed_samples,
+                                             make_batch):
+    model = build(tiny_cfg, 'pose_free').eval()
+    with_pose = make_batch(model, [packed_samples['plain']])
+    no_pose = make_batch(model, [without_pose(packed_samples['plain'])])
+    with torch.no_grad():
+        out = model(**no_pose, mode='predict')[0]
+        ref = model(**with_pose, mode='predict')[0]
+    pose = out.pred_cur2prev
+    assert tuple(pose.shape) == (1, 4, 4) and pose.dtype == torch.float64
+    check_rigid(pose, 'pred_cur2prev')
+    # a given pose is ignored in pose-free mode: the same prediction
+    torch.testing.assert_close(pose, ref.pred_cur2prev)
+    torch.testing.assert_close(out.pred_depth_map, ref.pred_depth_map)
+    assert torch.equal(out.pred_instances_3d.scores_3d,
+                       ref.pred_instances_3d.scores_3d)
+
+
+def test_pose_free_losses_and_gradients(tiny_cfg, packed_samples, make_batch):
+    model = build(tiny_cfg, 'pose_free').train()
+    batch = make_batch(
+        model, [packed_samples['plain'], packed_samples['flipped']],
+        training=True)
+    losses = model(**batch, mode='loss')
+    assert {'loss_photometric', 'loss_smooth'} <= set(losses)
+    assert 'loss_pose_translation' not in losses
+    for name, value in losses.items():
+        assert torch.isfinite(scalar(value)), name
+    assert 0 < float(losses['loss_photometric']) < 1
+    sum(scalar(v) for v in losses.values()).backward()
+    head_grad = model.pose_head.pose_convs[-1].weight.grad
+    assert head_grad is not None and head_grad.abs().sum() > 0
+    assert torch.isfinite(model.backbone.conv1.weight.grad).all()
+
+
+def test_pose_free_pose_loss_uses_dataset_pose(tiny_cfg, packed_samples,
+                                               make_batch):
+    model = build(tiny_cfg, 'pose_free', loss_pose=dict()).train()
+    batch = make_batch(model, [packed_samples['plain']], training=True)
+    losses = model(**batch, mode='loss')
+    # the head starts near the identity; the synthetic camera moves ~1 m
+    motion = np.asarray(packed_samples['plain']['data_samples'].cur2prev)
+    assert float(losses['loss_pose_translation']) == pytest.approx(
+        np.abs(motion[0, :3, 3]).sum(), rel=0.05)
+    no_pose = make_batch(
+        model, [without_pose(packed_samples['plain'])], training=True)
+    with pytest.raises(ValueError, match='target pose'):
+        model(**no_pose, mode='loss')
+
+
+def test_refine_starts_as_the_given_pose(tiny_cfg, packed_samples, make_batch):
+    model = build(tiny_cfg, 'refine').eval()
+    batch = make_batch(model, [packed_samples['plain']])
+    with torch.no_grad():
+        out = model(**batch, mode='predict')[0]
+    given = torch.as_tensor(packed_samples['plain']['data_samples'].cur2prev)
+    torch.testing.assert_close(out.pred_cur2prev, given)
+    with pytest.raises(ValueError, match='cur2prev'):
+        model(
+            **make_batch(model, [without_pose(packed_samples['plain'])]),
+            mode='predict')
+
+
+def test_refine_trains_the_correction(tiny_cfg, packed_samples, make_batch):
+    model = build(tiny_cfg, 'refine').train()
+    batch = make_batch(model, [packed_samples['plain']], training=True)
+    optimizer = torch.optim.Adam(model.pose_head.parameters(), lr=1e-3)
+    for _ in range(2):
+        losses = model(**batch, mode='loss')
+        optimizer.zero_grad()
+        sum(scalar(v) for v in losses.values()).backward()
+        optimizer.step()
+    # the zero-initialized last layer got a gradient and moved
+    assert model.pose_head.pose_convs[-1].weight.abs().sum() > 0
+    with torch.no_grad():
+        out = model.eval()(
+            **make_batch(model, [packed_samples['plain']]), mode='predict')[0]
+    given = torch.as_tensor(packed_samples['plain']['data_samples'].cur2prev)
+    delta = out.pred_cur2prev[0] @ torch.linalg.inv(given[0])
+    assert 0 < float((delta - torch.eye(4, dtype=delta.dtype)).abs().max())
+
+
+def test_static_camera_and_unknown_pose(tiny_cfg, packed_samples, make_batch):
+    static = copy.deepcopy(packed_samples['plain'])
+    static['inputs']['img'][1] = static['inputs']['img'][0]
+    static['data_samples'].set_metainfo(
+        dict(cur2prev=np.eye(4)[None], static_camera=True))
+    unknown = copy.deepcopy(packed_samples['plain'])
+    unknown['data_samples'].set_metainfo(
+        dict(cur2prev=np.eye(4)[None], pose_valid=np.zeros(1, bool)))
+    for mode in ('pose_free', 'refine'):
+        model = build(tiny_cfg, mode).train()
+        batch = make_batch(model, [static, unknown], training=True)
+        losses = model(**batch, mode='loss')
+        for name, value in losses.items():
+            assert torch.isfinite(scalar(value)), (mode, name)
+        feats = model.extract_feat(batch['inputs'], batch['data_samples'])
+        pose = feats['geometry']['cur2prev']
+        eye = torch.eye(4, dtype=pose.dtype)
+        torch.testing.assert_close(pose[0, 0], eye)  # static: identity
+        valid = feats['geometry']['pose_valid']
+        if mode == 'pose_free':
+            # the unknown pose is predicted: the frame is warped
+            assert valid.all()
+        else:
+            # refine passes the placeholder through; the frame stays out
+            torch.testing.assert_close(pose[1, 0], eye)
+            assert not valid[1].any()
+
+
+def test_refused_configurations(tiny_cfg):
+    cfg = copy.deepcopy(tiny_cfg)
+    cfg.model.fusion.mode = 'mono_only'
+    cfg.model.pose_head = dict(POSE_HEAD, mode='pose_free')
+    with pytest.raises(ValueError, match='mono_only'):
+        MODELS.build(cfg.model)
