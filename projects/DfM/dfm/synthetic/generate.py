@@ -221,6 +221,8 @@ def _render_and_write(task: Tuple) -> Dict:
         num_moving_labels=sum(
             moving[o] for o, lb in zip(sample.label_objects, sample.labels)
             if lb.type != 'DontCare'),
+        # one flag per line of the label file (DontCare lines included)
+        label_moving=[bool(moving[o]) for o in sample.label_objects],
         num_lidar_points=len(sample.lidar))
 
 
