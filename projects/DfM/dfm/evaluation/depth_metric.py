@@ -11,12 +11,22 @@ from mmengine.evaluator import BaseMetric
 from mmengine.logging import print_log
 
 
-def _as_numpy(value, name: str) -> np.ndarray:
+def _as_numpy(value, name: str, shape: str = '(H, W)') -> np.ndarray:
+    """numpy view of a tensor (detached, on the CPU) or array.
+
+    Args:
+        value: ``torch.Tensor`` or ``numpy.ndarray``.
+        name: the field, used in the error message.
+        shape: the expected shape, used in the error message.
+
+    Raises:
+        ValueError: ``value`` is neither a tensor nor an array.
+    """
     if isinstance(value, torch.Tensor):
         return value.detach().cpu().numpy()
     if isinstance(value, np.ndarray):
         return value
-    raise ValueError(f'{name}: expected a (H, W) tensor or array, got '
+    raise ValueError(f'{name}: expected a {shape} tensor or array, got '
                      f'{type(value).__name__}')
 
 

@@ -1,0 +1,168 @@
+"""Errors of the ego-motion predicted by pose-free / pose-refining DfM
+models (the paper's §4.4): translation and rotation errors of
+``pred_cur2prev`` against the exact ``cur2prev``."""
+import logging
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+from mmdet3d.registry import METRICS
+from mmengine.evaluator import BaseMetric
+from mmengine.logging import print_log
+
+from ..geometry import check_rigid, rotation_angle_deg
+from .depth_metric import _as_numpy
+
+_NAME = 'DfMPoseMetric'
+
+
+def _poses(value, name: str) -> np.ndarray:
+    """``(N, 4, 4)`` float64 array of a tensor or array field."""
+    if isinstance(value, (list, tuple)):
+        value = np.asarray(value)
+    poses = _as_numpy(value, f'{_NAME}: {name}',
+                      '(N, 4, 4)').astype(np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f'{_NAME}: {name} must be (N, 4, 4), got shape '
+                         f'{poses.shape}')
+    return poses
+
+
+def _nearest_rotation(rot: np.ndarray) -> np.ndarray:
+    """``(M, 3, 3)`` nearest rotations (SVD, float64) of near-rotations."""
+    left, _, right = np.linalg.svd(rot)
+    return left @ right
+
+
+def pose_errors(pred: np.ndarray, target: np.ndarray) -> Dict[str, np.ndarray]:
+    """Per-frame errors of rigid transforms.
+
+    The rotations are first projected onto the nearest rotation in float64:
+    the angle is the arccos of ``(trace - 1) / 2``, which near zero turns
+    the rounding of a float32 rotation (``|R^T R - I| ~ 1e-7``) into up to
+    ~0.016 deg of spurious error.
+
+    Args:
+        pred: ``(M, 4, 4)`` estimated rigid transforms.
+        target: ``(M, 4, 4)`` reference rigid transforms.
+
+    Returns:
+        dict: ``trans`` ``(M,)`` norm of the translation difference (the
+        transforms' length unit) and ``rot`` ``(M,)`` geodesic angle of
+        ``R_pred^T R_target`` in degrees.
+    """
+    trans = np.linalg.norm(pred[:, :3, 3] - target[:, :3, 3], axis=-1)
+    rot = rotation_angle_deg(
+        np.swapaxes(_nearest_rotation(pred[:, :3, :3]), -1, -2)
+        @ _nearest_rotation(target[:, :3, :3]))
+    return dict(trans=trans, rot=rot)
+
+
+@METRICS.register_module()
+class DfMPoseMetric(BaseMetric):
+    """Ego-motion errors aggregated over all evaluated frames.
+
+    Per sample it reads, from the (dict-converted) data sample:
+
+    - ``pred_cur2prev``: ``(N, 4, 4)`` predicted current -> preceding camera
+      transforms, in the (augmented) frame of the metainfo ``cur2prev``,
+    - the target: metainfo ``cur2prev_exact`` ``(N, 4, 4)`` when present (a
+      pose-noise transform keeps the exact pose there before perturbing
+      ``cur2prev``), else metainfo ``cur2prev``,
+    - metainfo ``pose_valid`` ``(N,)`` bool (all True when absent): frames
+      with False have no target and are skipped,
+    - metainfo ``static_camera``: such samples (the current frame standing
+      in for a missing preceding one, identity motion) are skipped.
+
+    Every evaluated frame enters once; reported (prefix ``pose/``):
+
+    - ``trans_err_{mean,median}``: ``|t_pred - t_target|``, metres,
+    - ``rot_err_{mean,median}``: angle of ``R_pred^T R_target``, degrees
+      (``dfm.geometry.rotation_angle_deg``, arccos of the clipped cosine,
+      of the rotations projected onto SO(3) in float64, see
+      ``pose_errors``),
+    - ``num_frames``,
+    - ``given_trans_err_{mean,median}``, ``given_rot_err_{mean,median}``,
+      ``given_num_frames``: the same errors of the given (noisy) metainfo
+      ``cur2prev`` against ``cur2prev_exact``, over the evaluated frames of
+      the samples that carry ``cur2prev_exact``; reported only when at least
+      one processed sample carries it.
+
+    An empty set gives ``nan`` for its errors, with a warning. Predicted and
+    target poses of the evaluated frames must be rigid
+    (``dfm.geometry.check_rigid``).
+
+    Args:
+        collect_device: ``'cpu'`` or ``'gpu'``, for distributed collection.
+        prefix: metric name prefix (default ``'pose'``).
+    """
+    default_prefix = 'pose'
+
+    def __init__(self,
+                 collect_device: str = 'cpu',
+                 prefix: Optional[str] = None) -> None:
+        super().__init__(collect_device=collect_device, prefix=prefix)
+
+    def process(self, data_batch: dict, data_samples: Sequence[dict]) -> None:
+        """Store the per-frame errors of each sample of the batch."""
+        for sample in data_samples:
+            for key in ('pred_cur2prev', 'cur2prev', 'static_camera'):
+                if key not in sample:
+                    raise ValueError(
+                        f'{_NAME}: data sample has no {key!r} field (has '
+                        f'{sorted(sample)}); pred_cur2prev comes from a '
+                        'DfMDetector with a pose_head')
+            pred = _poses(sample['pred_cur2prev'], 'pred_cur2prev')
+            given = _poses(sample['cur2prev'], 'cur2prev')
+            has_exact = 'cur2prev_exact' in sample
+            target = _poses(sample['cur2prev_exact'],
+                            'cur2prev_exact') if has_exact else given
+            if pred.shape != given.shape or target.shape != given.shape:
+                raise ValueError(
+                    f'{_NAME}: pred_cur2prev, cur2prev and cur2prev_exact '
+                    'must have one (N, 4, 4) shape, got '
+                    f'{pred.shape}, {given.shape}, {target.shape}')
+            valid = np.asarray(
+                sample.get('pose_valid', np.ones(len(given), dtype=bool)))
+            if valid.dtype != np.bool_ or valid.shape != (len(given), ):
+                raise ValueError(
+                    f'{_NAME}: pose_valid must be a ({len(given)},) bool '
+                    f'array, got {valid.dtype} {valid.shape}')
+            if bool(sample['static_camera']):
+                valid = np.zeros_like(valid)
+            pred, given, target = pred[valid], given[valid], target[valid]
+            check_rigid(pred, f'{_NAME}: pred_cur2prev')
+            check_rigid(
+                target,
+                f'{_NAME}: ' + ('cur2prev_exact' if has_exact else 'cur2prev'))
+            result = dict(pred=pose_errors(pred, target), given=None)
+            if has_exact:
+                check_rigid(given, f'{_NAME}: cur2prev')
+                result['given'] = pose_errors(given, target)
+            self.results.append(result)
+
+    @staticmethod
+    def _summary(errors: List[Dict[str, np.ndarray]],
+                 name: str) -> Dict[str, float]:
+        trans = np.concatenate([e['trans'] for e in errors] + [np.zeros(0)])
+        rot = np.concatenate([e['rot'] for e in errors] + [np.zeros(0)])
+        prefix = '' if name == 'pred' else f'{name}_'
+        out = {f'{prefix}num_frames': int(trans.size)}
+        if trans.size == 0:
+            print_log(
+                f'{_NAME}: no evaluated frame for the {name} pose errors; '
+                'they are nan',
+                logger='current',
+                level=logging.WARNING)
+        for key, values in (('trans', trans), ('rot', rot)):
+            for stat, fn in (('mean', np.mean), ('median', np.median)):
+                out[f'{prefix}{key}_err_{stat}'] = float(
+                    fn(values)) if values.size else float('nan')
+        return out
+
+    def compute_metrics(self, results: List[dict]) -> Dict[str, float]:
+        """Means and medians over all stored frames."""
+        metrics = self._summary([r['pred'] for r in results], 'pred')
+        given = [r['given'] for r in results if r['given'] is not None]
+        if given:
+            metrics.update(self._summary(given, 'given'))
+        return metrics
