@@ -1,0 +1,394 @@
+"""The synthetic study: the paper's ablation (mono / stereo / fused, Table 3
+and the appendix's fusion alternatives) and the pose table (exact, noisy,
+refined and pose-free ego-motion), trained and evaluated on one synthetic
+train/val split with the project's own tools, from one command.
+
+Usage::
+
+    python tools/synthetic_study.py {ablation,pose,all} \
+        [--work-dir work_dirs/synthetic_study] \
+        [--data-root data/synthetic_kitti_study] [--jobs 2] [--threads 1] \
+        [--max-iters 240] [--noise-rotation-deg 0.13] \
+        [--noise-translation 0.05] [--retrain]
+
+Steps, each skipped when its output exists (``--retrain`` redoes the
+training):
+
+1. Render the synthetic split when ``DATA_ROOT/kitti_infos_val.pkl`` is
+   missing (``tools/make_synthetic_kitti.py`` with the settings below, then
+   ``tools/create_data.py kitti``).
+2. Train every needed config of ``configs/dfm/dfm_tiny_1xb2-240i_synthetic-
+   study*.py`` with ``tools/train.py`` (``--jobs`` at once, ``--threads``
+   intra-op threads each) into ``WORK_DIR/<config name>/``.
+3. Evaluate each row with ``tools/test.py`` (KittiMetric, DfMDepthMetric,
+   DfMFusionWeightMetric and, with a pose head, DfMPoseMetric) into
+   ``WORK_DIR/<row>/test/``.
+4. Print the tables (markdown) and write them to ``WORK_DIR/<study>.md``
+   and the raw metrics to ``WORK_DIR/<study>.json``.
+
+The fused point-wise model is shared by both studies (it is the "exact
+pose" row of the pose table, and is evaluated again with the noisy poses).
+"""
+import argparse
+import glob
+import json
+import os
+import os.path as osp
+import subprocess
+import sys
+import time
+from typing import Dict, List, Optional, Sequence
+
+REPO = osp.dirname(osp.dirname(osp.abspath(__file__)))
+CONFIG_DIR = osp.join(REPO, 'configs', 'dfm')
+STUDY = 'dfm_tiny_1xb2-240i_synthetic-study'
+
+# the study split (tools/make_synthetic_kitti.py arguments)
+RENDER_ARGS = dict(
+    num_train=120,
+    num_val=40,
+    seed=7,
+    image_scale=0.5,
+    max_object_depth=25,
+    static_camera_fraction=0.25)
+
+# row name -> (training config, evaluation config)
+ABLATION_ROWS = {
+    'mono only': (f'{STUDY}-mono-only', f'{STUDY}-mono-only'),
+    'stereo only': (f'{STUDY}-stereo-only', f'{STUDY}-stereo-only'),
+    'fused, point-wise': (STUDY, STUDY),
+    'fused, shared conv': (f'{STUDY}-shared', f'{STUDY}-shared'),
+    'fused, group-wise': (f'{STUDY}-group-wise', f'{STUDY}-group-wise'),
+}
+POSE_ROWS = {
+    'exact pose': (STUDY, STUDY),
+    'noisy pose': (STUDY, f'{STUDY}-noisy-pose'),
+    'noisy pose, refined': (f'{STUDY}-refine', f'{STUDY}-refine'),
+    'pose-free': (f'{STUDY}-pose-free', f'{STUDY}-pose-free'),
+}
+KITTI = 'Kitti metric/pred_instances_3d/KITTI/'
+DIFFICULTIES = ('easy', 'moderate', 'hard')
+DEPTH_COLUMNS = ('median_err', 'err>0.2m', 'err>0.4m', 'err>0.8m', 'err>1.6m')
+
+
+def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description='Train and evaluate the DfM ablation and pose study on '
+        'synthetic KITTI-format data',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument('study', choices=['ablation', 'pose', 'all'])
+    parser.add_argument('--work-dir', default='work_dirs/synthetic_study')
+    parser.add_argument('--data-root', default='data/synthetic_kitti_study')
+    parser.add_argument(
+        '--jobs', type=int, default=2, help='trainings run at once')
+    parser.add_argument(
+        '--threads',
+        type=int,
+        default=1,
+        help='intra-op threads of each training / evaluation')
+    parser.add_argument(
+        '--max-iters',
+        type=int,
+        default=None,
+        help='training iterations (default: the configs\' 240; the lr drops '
+        'at 5/6 of them)')
+    parser.add_argument(
+        '--noise-rotation-deg',
+        type=float,
+        default=None,
+        help='pose error of the noisy rows (default: the configs\' 0.13)')
+    parser.add_argument(
+        '--noise-translation',
+        type=float,
+        default=None,
+        help='pose error of the noisy rows, metres (default: the configs\' '
+        '0.05)')
+    parser.add_argument(
+        '--retrain',
+        action='store_true',
+        help='train again even where a checkpoint exists')
+    args = parser.parse_args(argv)
+    if args.jobs < 1 or args.threads < 1:
+        parser.error('--jobs and --threads must be >= 1')
+    if args.max_iters is not None and args.max_iters < 6:
+        parser.error('--max-iters must be >= 6')
+    return args
+
+
+def _run(cmd: List[str], log_file: str, threads: int) -> subprocess.Popen:
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads))
+    log = open(log_file, 'w')
+    return subprocess.Popen(
+        cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def _wait(procs: Dict[str, subprocess.Popen], what: str) -> None:
+    for name, proc in procs.items():
+        if proc.wait() != 0:
+            raise RuntimeError(f'{what} {name} failed (exit {proc.returncode})'
+                               f'; see its log: {proc.stdout.name}')
+        proc.stdout.close()
+
+
+def render_data(args: argparse.Namespace) -> None:
+    """Step 1: the synthetic split, when it is missing."""
+    if osp.exists(osp.join(args.data_root, 'kitti_infos_val.pkl')):
+        return
+    os.makedirs(args.work_dir, exist_ok=True)
+    cmd = [
+        sys.executable, 'tools/make_synthetic_kitti.py', '--out-dir',
+        args.data_root, '--workers',
+        str(args.jobs * args.threads)
+    ]
+    for key, value in RENDER_ARGS.items():
+        cmd += [f'--{key.replace("_", "-")}', str(value)]
+    for step, command in (('render', cmd), ('convert', [
+            sys.executable, 'tools/create_data.py', 'kitti', '--root-path',
+            args.data_root, '--no-progress'
+    ])):
+        proc = _run(command, osp.join(args.work_dir, f'{step}.log'),
+                    args.threads)
+        _wait({args.data_root: proc}, step)
+
+
+def data_options(args: argparse.Namespace, config: str) -> List[str]:
+    """``--cfg-options`` pointing a study config at ``--data-root`` and at
+    the requested schedule and pose noise."""
+    root = args.data_root.rstrip('/') + '/'
+    ann = root + 'kitti_infos_val.pkl'
+    opts = [
+        f'train_dataloader.dataset.data_root={root}',
+        f'val_dataloader.dataset.data_root={root}',
+        f'test_dataloader.dataset.data_root={root}',
+        f'val_evaluator.0.ann_file={ann}', f'test_evaluator.0.ann_file={ann}'
+    ]
+    from mmengine.config import Config
+    cfg = Config.fromfile(osp.join(CONFIG_DIR, config + '.py'))
+    for i, metric in enumerate(cfg.test_evaluator):
+        if metric['type'] == 'DfMFusionWeightMetric':
+            for split in ('val', 'test'):
+                opts += [
+                    f'{split}_evaluator.{i}.ann_file={ann}',
+                    f'{split}_evaluator.{i}.moving_flags_file='
+                    f'{root}synthetic_kitti.json'
+                ]
+    if args.max_iters is not None:
+        opts += [
+            f'train_cfg.max_iters={args.max_iters}',
+            f'train_cfg.val_interval={args.max_iters}',
+            f'param_scheduler.0.end={args.max_iters}',
+            f'param_scheduler.0.milestones=[{args.max_iters * 5 // 6}]',
+            f'default_hooks.checkpoint.interval={args.max_iters}'
+        ]
+    for split in ('train', 'val', 'test'):
+        pipeline = cfg[f'{split}_dataloader'].dataset.pipeline
+        for i, step in enumerate(pipeline):
+            if step['type'] != 'PerturbCur2Prev':
+                continue
+            prefix = f'{split}_dataloader.dataset.pipeline.{i}'
+            if args.noise_rotation_deg is not None:
+                opts.append(f'{prefix}.rotation_deg={args.noise_rotation_deg}')
+            if args.noise_translation is not None:
+                opts.append(f'{prefix}.translation={args.noise_translation}')
+    return opts
+
+
+def checkpoint_path(args: argparse.Namespace, config: str) -> str:
+    from mmengine.config import Config
+    iters = args.max_iters or Config.fromfile(
+        osp.join(CONFIG_DIR, config + '.py')).train_cfg.max_iters
+    return osp.join(args.work_dir, config, f'iter_{iters}.pth')
+
+
+def train(args: argparse.Namespace, configs: Sequence[str]) -> None:
+    """Step 2: ``tools/train.py`` for every config without a checkpoint,
+    ``--jobs`` at once."""
+    todo = [
+        c for c in dict.fromkeys(configs)
+        if args.retrain or not osp.exists(checkpoint_path(args, c))
+    ]
+    os.makedirs(args.work_dir, exist_ok=True)
+    for start in range(0, len(todo), args.jobs):
+        procs = {}
+        for config in todo[start:start + args.jobs]:
+            cmd = [
+                sys.executable, 'tools/train.py',
+                osp.join(CONFIG_DIR, config + '.py'), '--work-dir',
+                osp.join(args.work_dir, config), '--cfg-options',
+                *data_options(args, config)
+            ]
+            procs[config] = _run(
+                cmd, osp.join(args.work_dir, f'{config}.train.log'),
+                args.threads)
+        _wait(procs, 'training')
+
+
+def row_dir(args: argparse.Namespace, row: str) -> str:
+    return osp.join(args.work_dir, 'eval',
+                    row.replace(' ', '_').replace(',', ''))
+
+
+def evaluate(args: argparse.Namespace, rows: Dict[str,
+                                                  tuple]) -> Dict[str, dict]:
+    """Step 3: ``tools/test.py`` of every row; its metrics."""
+    metrics = {}
+    for row, (train_config, test_config) in rows.items():
+        out = row_dir(args, row)
+        cmd = [
+            sys.executable, 'tools/test.py',
+            osp.join(CONFIG_DIR, test_config + '.py'),
+            checkpoint_path(args, train_config), '--work-dir', out,
+            '--cfg-options', *data_options(args, test_config)
+        ]
+        os.makedirs(out, exist_ok=True)
+        proc = _run(cmd, osp.join(out, 'test.log'), args.threads)
+        _wait({row: proc}, 'evaluation')
+        result = sorted(glob.glob(osp.join(out, '2*', '2*.json')))[-1]
+        with open(result) as f:
+            metrics[row] = json.load(f)
+    return metrics
+
+
+def _fmt(value, digits: int = 2) -> str:
+    if value is None:
+        return '-'
+    return f'{value:.{digits}f}'
+
+
+def _table(header: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
+    out = [
+        '| ' + ' | '.join(header) + ' |',
+        '|' + '|'.join('---' for _ in header) + '|'
+    ]
+    out += ['| ' + ' | '.join(line) + ' |' for line in lines]
+    return '\n'.join(out)
+
+
+def detection_table(metrics: Dict[str, dict],
+                    cls: str = 'Car',
+                    iou: str = 'strict') -> str:
+    header = ['variant'] + [
+        f'{kind} {d[0].upper()}' for kind in ('3D', 'BEV')
+        for d in DIFFICULTIES
+    ]
+    lines = [[row] + [
+        _fmt(m.get(f'{KITTI}{cls}_{kind}_AP40_{d}_{iou}'))
+        for kind in ('3D', 'BEV') for d in DIFFICULTIES
+    ] for row, m in metrics.items()]
+    return _table(header, lines)
+
+
+def class_table(metrics: Dict[str, dict]) -> str:
+    header = ['variant'] + [
+        f'{cls} {kind} {iou}' for cls in ('Car', 'Pedestrian', 'Cyclist')
+        for kind in ('3D', 'BEV') for iou in ('strict', 'loose')
+    ]
+    lines = [[row] + [
+        _fmt(m.get(f'{KITTI}{cls}_{kind}_AP40_moderate_{iou}'))
+        for cls in ('Car', 'Pedestrian', 'Cyclist') for kind in ('3D', 'BEV')
+        for iou in ('strict', 'loose')
+    ] for row, m in metrics.items()]
+    return _table(header, lines)
+
+
+def depth_table(metrics: Dict[str, dict]) -> str:
+    header = ['variant'] + [
+        f'{part} {col}' for part in ('fg', 'all') for col in DEPTH_COLUMNS
+    ]
+    lines = [[row] + [
+        _fmt(m.get(f'depth/{part}_{col}'), 3 if col == 'median_err' else 1)
+        for part in ('fg', 'all') for col in DEPTH_COLUMNS
+    ] for row, m in metrics.items()]
+    return _table(header, lines)
+
+
+def fusion_table(metrics: Dict[str, dict]) -> str:
+    keys = sorted({
+        k
+        for m in metrics.values()
+        for k in m
+        if k.startswith('fusion_weight/') and not k.endswith('count')
+    })
+    lines = [[row] + [_fmt(m.get(k), 3) for k in keys]
+             for row, m in metrics.items() if any(k in m for k in keys)]
+    return _table(['variant'] + [k.split('/', 1)[1] for k in keys], lines)
+
+
+def pose_table(metrics: Dict[str, dict]) -> str:
+    header = [
+        'setting', 'given t err (m)', 'given R err (deg)', 'used t err (m)',
+        'used R err (deg)', 'Car 3D M', 'Car BEV M', 'Car 3D M loose',
+        'Car BEV M loose', 'fg median depth err', 'all median depth err',
+        'all >0.8 m %'
+    ]
+    lines = []
+    for row, m in metrics.items():
+        lines.append([
+            row,
+            _fmt(m.get('pose/given_trans_err_mean'), 4),
+            _fmt(m.get('pose/given_rot_err_mean'), 3),
+            _fmt(m.get('pose/trans_err_mean'), 4),
+            _fmt(m.get('pose/rot_err_mean'), 3),
+            _fmt(m.get(f'{KITTI}Car_3D_AP40_moderate_strict')),
+            _fmt(m.get(f'{KITTI}Car_BEV_AP40_moderate_strict')),
+            _fmt(m.get(f'{KITTI}Car_3D_AP40_moderate_loose')),
+            _fmt(m.get(f'{KITTI}Car_BEV_AP40_moderate_loose')),
+            _fmt(m.get('depth/fg_median_err'), 3),
+            _fmt(m.get('depth/all_median_err'), 3),
+            _fmt(m.get('depth/all_err>0.8m'), 1)
+        ])
+    return _table(header, lines)
+
+
+def report(args: argparse.Namespace, study: str, metrics: Dict[str, dict],
+           seconds: float) -> str:
+    iters = args.max_iters or 240
+    head = (f'## {study} (synthetic split {args.data_root}: '
+            f'{RENDER_ARGS["num_train"]} train / {RENDER_ARGS["num_val"]} '
+            f'val samples; {iters} iterations of batch 2 per model; '
+            f'{seconds / 60:.1f} min for this command)\n')
+    parts = [head]
+    if study == 'ablation':
+        parts += [
+            'Car AP40, IoU 0.7 (strict):',
+            detection_table(metrics), 'Car AP40, IoU 0.5 (loose):',
+            detection_table(metrics, iou='loose'),
+            'Moderate AP40 per class (strict: 0.7 / 0.5 / 0.5 for Car / '
+            'Ped / Cyc; loose: 0.5 / 0.25 / 0.25):',
+            class_table(metrics),
+            'Depth errors (median in m; % of pixels with error > t), '
+            'foreground / all pixels with LiDAR:',
+            depth_table(metrics),
+            'Mean stereo fusion weight (1 = matching, 0 = monocular):',
+            fusion_table(metrics)
+        ]
+    else:
+        parts += [
+            'Pose errors (mean over val frames) against the exact pose, '
+            'moderate Car AP40 and depth errors:',
+            pose_table(metrics), 'Depth errors:',
+            depth_table(metrics)
+        ]
+    return '\n\n'.join(parts) + '\n'
+
+
+def main(argv: Optional[Sequence[str]] = None) -> None:
+    args = parse_args(argv)
+    studies = ['ablation', 'pose'] if args.study == 'all' else [args.study]
+    start = time.time()
+    render_data(args)
+    rows = {'ablation': ABLATION_ROWS, 'pose': POSE_ROWS}
+    train(args, [cfg for s in studies for cfg, _ in rows[s].values()])
+    for study in studies:
+        metrics = evaluate(args, rows[study])
+        text = report(args, study, metrics, time.time() - start)
+        with open(osp.join(args.work_dir, f'{study}.md'), 'w') as f:
+            f.write(text)
+        with open(osp.join(args.work_dir, f'{study}.json'), 'w') as f:
+            json.dump(metrics, f, indent=1)
+        print(text)
+        print(f'written: {osp.join(args.work_dir, study)}.md / .json')
+
+
+if __name__ == '__main__':
+    main()
