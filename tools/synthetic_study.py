@@ -208,19 +208,24 @@ def train(args: argparse.Namespace, configs: Sequence[str]) -> None:
         if args.retrain or not osp.exists(checkpoint_path(args, c))
     ]
     os.makedirs(args.work_dir, exist_ok=True)
-    for start in range(0, len(todo), args.jobs):
-        procs = {}
-        for config in todo[start:start + args.jobs]:
+    running: Dict[str, subprocess.Popen] = {}
+    while todo or running:
+        while todo and len(running) < args.jobs:
+            config = todo.pop(0)
             cmd = [
                 sys.executable, 'tools/train.py',
                 osp.join(CONFIG_DIR, config + '.py'), '--work-dir',
                 osp.join(args.work_dir, config), '--cfg-options',
                 *data_options(args, config)
             ]
-            procs[config] = _run(
+            running[config] = _run(
                 cmd, osp.join(args.work_dir, f'{config}.train.log'),
                 args.threads)
-        _wait(procs, 'training')
+        finished = {c: p for c, p in running.items() if p.poll() is not None}
+        _wait(finished, 'training')
+        for config in finished:
+            del running[config]
+        time.sleep(5)
 
 
 def row_dir(args: argparse.Namespace, row: str) -> str:

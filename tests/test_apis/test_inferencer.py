@@ -16,6 +16,7 @@ from mmengine.dataset import Compose, pseudo_collate
 
 from dfm.apis import DfMInferencer, DfMInferencerLoader, pipeline_geometry
 from dfm.datasets.converters.kitti_io import read_label
+from dfm.geometry import check_rigid
 from dfm.visualization import DfMLocalVisualizer
 
 REPO = Path(__file__).resolve().parents[2]
@@ -196,6 +197,33 @@ def test_pose_required_unless_the_model_does_not_read_it(
     pred = mono(frames)['predictions'][0]
     # the mono-only model's stereo weight is 0 everywhere
     assert pred['pose_valid'] == [False] and pred['mean_fusion_weight'] == 0
+    assert pred['pred_cur2prev'] is None
+
+
+def test_pose_free_model_needs_no_pose(tiny_cfg, small_p2, make_frame):
+    cfg = copy.deepcopy(tiny_cfg)
+    cfg.model.pose_head = dict(
+        type='PoseFreeHead',
+        in_channels=32,
+        squeeze_channels=16,
+        mid_channels=16,
+        mode='pose_free',
+        loss_pose=None)
+    free = DfMInferencer(cfg, None, device='cpu')
+    assert not free.pose_required
+    pred = free(
+        dict(
+            img=make_frame(6, 1), prev_imgs=[make_frame(6)],
+            cam2img=small_p2))['predictions'][0]
+    # the placeholder is marked unknown; the model's own pose is reported
+    assert pred['pose_valid'] == [False]
+    assert pred['cur2prev'] == np.eye(4)[None].tolist()
+    predicted = np.asarray(pred['pred_cur2prev'])
+    assert predicted.shape == (1, 4, 4)
+    check_rigid(predicted, 'pred_cur2prev')
+    refine_cfg = copy.deepcopy(cfg)
+    refine_cfg.model.pose_head.mode = 'refine'
+    assert DfMInferencer(refine_cfg, None, device='cpu').pose_required
 
 
 def test_bad_frames_and_calibration(inferencer, frame_files, forward_motion,

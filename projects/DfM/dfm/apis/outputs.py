@@ -118,7 +118,10 @@ def prediction_to_dict(data_sample,
         ``bboxes_3d`` (M x 7), ``scores_3d``, ``labels_3d``,
         ``label_names``, ``bboxes_2d`` (M x 4, null for boxes that do not
         project into the image), ``cam2img`` (4x4 of the input image),
-        ``cur2prev`` (N x 4 x 4), ``pose_valid``, ``static_camera`` and
+        ``cur2prev`` (N x 4 x 4, as given; an identity placeholder where
+        ``pose_valid`` is False), ``pose_valid``, ``static_camera``,
+        ``pred_cur2prev`` (N x 4 x 4, the ego-motion the model warped with
+        when it has a pose head -- predicted or refined --, else null) and
         ``mean_fusion_weight`` (the mean stereo weight over the pixels of
         the original image that the model saw, e.g. below a bottom crop;
         null for models without a weight).
@@ -153,4 +156,6 @@ def prediction_to_dict(data_sample,
         cur2prev=np.asarray(meta['cur2prev'], dtype=np.float64).tolist(),
         pose_valid=np.asarray(meta['pose_valid'], dtype=bool).tolist(),
         static_camera=bool(meta['static_camera']),
+        pred_cur2prev=data_sample.pred_cur2prev.cpu().double().numpy().tolist(
+        ) if 'pred_cur2prev' in data_sample else None,
         mean_fusion_weight=weight)
