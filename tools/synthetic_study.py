@@ -307,13 +307,15 @@ def depth_table(metrics: Dict[str, dict]) -> str:
     return _table(header, lines)
 
 
+FUSION_COLUMNS = ('all', 'static_cam', 'moving_cam', 'objects', 'moving_obj',
+                  'static_obj')
+
+
 def fusion_table(metrics: Dict[str, dict]) -> str:
-    keys = sorted({
-        k
-        for m in metrics.values()
-        for k in m
-        if k.startswith('fusion_weight/') and not k.endswith('count')
-    })
+    keys = [
+        f'fusion_weight/{col}_mean' for col in FUSION_COLUMNS
+        if any(f'fusion_weight/{col}_mean' in m for m in metrics.values())
+    ]
     lines = [[row] + [_fmt(m.get(k), 3) for k in keys]
              for row, m in metrics.items() if any(k in m for k in keys)]
     return _table(['variant'] + [k.split('/', 1)[1] for k in keys], lines)
