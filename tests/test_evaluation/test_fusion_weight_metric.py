@@ -1,5 +1,4 @@
 import json
-import logging
 import math
 
 import mmengine
@@ -8,21 +7,8 @@ import pytest
 import torch
 from mmdet3d.registry import METRICS
 from mmdet3d.structures import Det3DDataSample
-from mmengine.logging import MMLogger
 
 from dfm.evaluation import DfMFusionWeightMetric
-
-
-@pytest.fixture
-def warnings_logged():
-    """Messages of the warnings logged through mmengine's current logger."""
-    records = []
-    handler = logging.Handler(logging.WARNING)
-    handler.emit = records.append
-    logger = MMLogger.get_current_instance()
-    logger.addHandler(handler)
-    yield lambda: [r.getMessage() for r in records]
-    logger.removeHandler(handler)
 
 
 def _translation(t):

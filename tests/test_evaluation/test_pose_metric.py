@@ -1,4 +1,5 @@
-import logging
+"""DfMPoseMetric: known translation and rotation errors, the exact-pose target
+and the given pose's errors, skipped frames, empty sets and bad input."""
 import math
 
 import numpy as np
@@ -6,23 +7,10 @@ import pytest
 import torch
 from mmdet3d.registry import METRICS
 from mmdet3d.structures import Det3DDataSample
-from mmengine.logging import MMLogger
 from scipy.spatial.transform import Rotation
 
 from dfm.evaluation import DfMPoseMetric
 from dfm.geometry import rigid_inverse
-
-
-@pytest.fixture
-def warnings_logged():
-    """Messages of the warnings logged through mmengine's current logger."""
-    records = []
-    handler = logging.Handler(logging.WARNING)
-    handler.emit = records.append
-    logger = MMLogger.get_current_instance()
-    logger.addHandler(handler)
-    yield lambda: [r.getMessage() for r in records]
-    logger.removeHandler(handler)
 
 
 def _pose(rotvec_deg=(0., 0., 0.), t=(0., 0., 0.)):
