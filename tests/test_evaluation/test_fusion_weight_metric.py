@@ -1,3 +1,6 @@
+"""DfMFusionWeightMetric: hand-built maps and annotations (flip, resize, crop,
+padding, static and moving cameras and objects), the real synthetic pipeline,
+empty sets and bad input."""
 import json
 import math
 
