@@ -5,12 +5,7 @@
 # no pose label in training, none needed at test (the KITTI test split has
 # none). Preceding frames without poses are usable (require_pose=False).
 _base_ = ['./dfm_r34_8xb1-60e_kitti-3class.py']
-model = dict(
-    pose_head=dict(
-        type='PoseFreeHead',
-        mode='pose_free',
-        loss_pose=None,
-        loss_photometric=dict()))
+model = dict(pose_head=_base_.pose_head)
 train_dataloader = dict(dataset=dict(require_pose=False))
 val_dataloader = dict(dataset=dict(require_pose=False))
 test_dataloader = val_dataloader

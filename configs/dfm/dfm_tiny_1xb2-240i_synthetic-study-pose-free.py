@@ -5,15 +5,6 @@
 # synthetic pose. output_scale 0.1 (monodepth2: 0.01) lets the short
 # schedule reach the ~2 m per frame of the synthetic drives.
 _base_ = ['./dfm_tiny_1xb2-240i_synthetic-study.py']
-model = dict(
-    pose_head=dict(
-        type='PoseFreeHead',
-        in_channels=32,
-        squeeze_channels=64,
-        mid_channels=64,
-        mode='pose_free',
-        output_scale=0.1,
-        loss_pose=None,
-        loss_photometric=dict()))
+model = dict(pose_head=dict(_base_.pose_head, output_scale=0.1))
 val_evaluator = [*_base_.val_evaluator, dict(type='DfMPoseMetric')]
 test_evaluator = val_evaluator

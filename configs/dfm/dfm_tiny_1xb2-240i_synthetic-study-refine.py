@@ -3,15 +3,7 @@
 # in 'refine' mode predicts a correction of the given pose from the
 # photometric loss. The pose metric reports given and refined errors.
 _base_ = ['./dfm_tiny_1xb2-240i_synthetic-study-noisy-pose.py']
-model = dict(
-    pose_head=dict(
-        type='PoseFreeHead',
-        in_channels=32,
-        squeeze_channels=64,
-        mid_channels=64,
-        mode='refine',
-        loss_pose=None,
-        loss_photometric=dict()))
+model = dict(pose_head=dict(_base_.pose_head, mode='refine'))
 train_pipeline = [
     *_base_.train_pipeline[:-1],
     dict(_base_.pose_noise, seed=None), _base_.train_pipeline[-1]

@@ -49,3 +49,6 @@ model = dict(
     bbox_head=dict(in_channels=16, feat_channels=16, norm_cfg=norm_cfg),
     aux_2d_head=dict(
         in_channels=16, feat_channels=16, stacked_convs=1, norm_cfg=norm_cfg))
+# the tiny backbone's last stage has 32 channels
+pose_head = dict(
+    _base_.pose_head, in_channels=32, squeeze_channels=64, mid_channels=64)

@@ -213,3 +213,15 @@ model = dict(
         min_bbox_size=0,
         nms_pre=1000,
         max_num=50))
+
+# The ego-motion head of the pose-free and refine variants (paper §4.4; not
+# part of the base model): monodepth2's pose decoder on the last backbone
+# stage, translation + unnormalized quaternion, trained by the
+# self-supervised photometric loss; those configs add
+# model.pose_head=dict(pose_head, mode=...).
+pose_head = dict(
+    type='PoseFreeHead',
+    in_channels=128,
+    mode='pose_free',
+    loss_pose=None,
+    loss_photometric=dict())
