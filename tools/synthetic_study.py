@@ -118,16 +118,19 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
 def _run(cmd: List[str], log_file: str, threads: int) -> subprocess.Popen:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
     log = open(log_file, 'w')
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+    proc.log_file = log
+    return proc
 
 
 def _wait(procs: Dict[str, subprocess.Popen], what: str) -> None:
     for name, proc in procs.items():
-        if proc.wait() != 0:
-            raise RuntimeError(f'{what} {name} failed (exit {proc.returncode})'
-                               f'; see its log: {proc.stdout.name}')
-        proc.stdout.close()
+        code = proc.wait()
+        proc.log_file.close()
+        if code != 0:
+            raise RuntimeError(f'{what} {name} failed (exit {code}); see its '
+                               f'log: {proc.log_file.name}')
 
 
 def render_data(args: argparse.Namespace) -> None:
@@ -235,21 +238,31 @@ def row_dir(args: argparse.Namespace, row: str) -> str:
 
 def evaluate(args: argparse.Namespace, rows: Dict[str,
                                                   tuple]) -> Dict[str, dict]:
-    """Step 3: ``tools/test.py`` of every row; its metrics."""
+    """Step 3: ``tools/test.py`` of every row; its metrics. A row's earlier
+    result is reused when it ran the same command after the checkpoint was
+    written."""
     metrics = {}
     for row, (train_config, test_config) in rows.items():
         out = row_dir(args, row)
+        checkpoint = checkpoint_path(args, train_config)
         cmd = [
             sys.executable, 'tools/test.py',
-            osp.join(CONFIG_DIR, test_config + '.py'),
-            checkpoint_path(args, train_config), '--work-dir', out,
+            osp.join(CONFIG_DIR,
+                     test_config + '.py'), checkpoint, '--work-dir', out,
             '--cfg-options', *data_options(args, test_config)
         ]
-        os.makedirs(out, exist_ok=True)
-        proc = _run(cmd, osp.join(out, 'test.log'), args.threads)
-        _wait({row: proc}, 'evaluation')
-        result = sorted(glob.glob(osp.join(out, '2*', '2*.json')))[-1]
-        with open(result) as f:
+        command_file = osp.join(out, 'command.json')
+        done = sorted(glob.glob(osp.join(out, '2*', '2*.json')))
+        if not (done and osp.exists(command_file)
+                and osp.getmtime(done[-1]) > osp.getmtime(checkpoint)
+                and json.load(open(command_file)) == cmd):
+            os.makedirs(out, exist_ok=True)
+            proc = _run(cmd, osp.join(out, 'test.log'), args.threads)
+            _wait({row: proc}, 'evaluation')
+            with open(command_file, 'w') as f:
+                json.dump(cmd, f)
+            done = sorted(glob.glob(osp.join(out, '2*', '2*.json')))
+        with open(done[-1]) as f:
             metrics[row] = json.load(f)
     return metrics
 
