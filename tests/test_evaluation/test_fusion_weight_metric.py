@@ -63,6 +63,10 @@ INSTANCES = {
     4: [([4., 4., 12., 8.], 2, True)],
 }
 
+#: the info entries' own sample_idx (frame numbers) differ from their
+#: position, which is what a data sample's sample_idx is (the dataset index)
+FRAME_OFFSET = 100
+
 
 def _files(tmp_path, instances=INSTANCES):
     ann_file = tmp_path / 'infos.pkl'
@@ -71,7 +75,7 @@ def _files(tmp_path, instances=INSTANCES):
             metainfo=dict(categories=dict(Pedestrian=0, Cyclist=1, Car=2)),
             data_list=[
                 dict(
-                    sample_idx=idx,
+                    sample_idx=FRAME_OFFSET + idx,
                     instances=[
                         dict(bbox=box, bbox_label=label, bbox_label_3d=label)
                         for box, label, _ in inst
@@ -81,7 +85,9 @@ def _files(tmp_path, instances=INSTANCES):
     flags_file.write_text(
         json.dumps(
             dict(samples=[
-                dict(sample_idx=idx, label_moving=[m for _, _, m in inst])
+                dict(
+                    sample_idx=FRAME_OFFSET + idx,
+                    label_moving=[m for _, _, m in inst])
                 for idx, inst in instances.items()
             ])))
     return str(ann_file), str(flags_file)
@@ -191,7 +197,7 @@ def test_empty_sets_are_nan_with_warning(tmp_path, warnings_logged):
     (lambda s: s.update(
         img_aug_mat=[np.array([[0., 1., 0.], [1., 0., 0.], [0., 0., 1.]])]),
      'axis-aligned'),
-    (lambda s: s.update(sample_idx=7), 'sample_idx 7 is not in'),
+    (lambda s: s.update(sample_idx=7), 'sample_idx 7 is not an entry'),
     (lambda s: s.update(cur2prev=np.eye(4)), r'\(N, 4, 4\)'),
 ])
 def test_bad_input(tmp_path, change, match):
@@ -208,13 +214,14 @@ def test_bad_files(tmp_path):
     short = tmp_path / 'short.json'
     short.write_text(
         json.dumps(
-            dict(
-                samples=[dict(sample_idx=0, label_moving=[False, True, True])
-                         ])))
+            dict(samples=[
+                dict(
+                    sample_idx=FRAME_OFFSET, label_moving=[False, True, True])
+            ])))
     with pytest.raises(
             ValueError,
             match='3 label_moving flags for '
-            'sample_idx 0, ann_file has 4 instances'):
+            f'sample_idx {FRAME_OFFSET}, ann_file has 4 instances'):
         DfMFusionWeightMetric(
             ann_file=ann_file,
             moving_flags_file=str(short)).process({},
@@ -269,13 +276,15 @@ AUG_PIPELINE = [
 @pytest.fixture(scope='module')
 def synthetic_tree(tmp_path_factory):
     """4 val samples at 373x112 (seed 7: one static-camera drive, moving
-    and static objects, DontCare lines before cared ones), with infos."""
+    and static objects, DontCare lines before cared ones), with infos; 2
+    train samples come first, so the val frames are 2..5 at dataset
+    indices 0..3."""
     from dfm.datasets.converters import create_kitti_temporal_infos
     from dfm.synthetic import SyntheticConfig, make_synthetic_kitti
     root = tmp_path_factory.mktemp('fusion_weight') / 'synthetic_kitti'
     make_synthetic_kitti(
         str(root),
-        num_train=0,
+        num_train=2,
         num_val=4,
         seed=7,
         config=SyntheticConfig(
@@ -321,6 +330,7 @@ def test_synthetic_pipeline(synthetic_tree):
         for s in json.loads((root /
                              'synthetic_kitti.json').read_text())['samples']
     }
+    infos = mmengine.load(str(root / 'kitti_infos_val.pkl'))['data_list']
     metric = DfMFusionWeightMetric(
         ann_file=str(root / 'kitti_infos_val.pkl'),
         moving_flags_file=str(root / 'synthetic_kitti.json'))
@@ -337,13 +347,15 @@ def test_synthetic_pipeline(synthetic_tree):
         rows, cols = -(-120 // 4), -(-width // 4)
         fg_sum += fg[:rows, :cols].sum()
         num_cells += rows * cols
-        fact = facts[sample.sample_idx]
+        frame = infos[i]['sample_idx']
+        assert frame == i + 2 and sample.sample_idx == i
+        fact = facts[frame]
         assert not sample.static_camera  # every sample has prev frames
         if fact['static_camera']:  # zero motion: the baseline rule
             num_static += 1
             continue
         label_file = root / 'training' / 'label_2' / \
-            f'{sample.sample_idx:06d}.txt'
+            f'{frame:06d}.txt'
         types = [
             line.split()[0] for line in label_file.read_text().split('\n')
             if line.strip()

@@ -101,8 +101,10 @@ class DfMFusionWeightMetric(BaseMetric):
     light); otherwise it is a *moving-camera* sample.
 
     Objects are the GT instances of the info file ``ann_file`` (mmdet3d's
-    v2 format, as ``KittiMetric`` reads it) of the sample with the same
-    ``sample_idx``, except ``bbox_label == -1`` (``DontCare``). An object's
+    v2 format) entry at the data sample's ``sample_idx`` -- the dataset
+    index (mmengine's ``BaseDataset.get_data_info`` sets it), which is how
+    ``KittiMetric`` reads it too -- except ``bbox_label == -1``
+    (``DontCare``). An object's
     weight is the mean over the valid cells whose centre lies inside its 2D
     ``bbox`` (original pixels, mapped by ``img_aug_mat``); objects with no
     such cell (boxes narrower than a cell, cropped away) are left out.
@@ -113,7 +115,8 @@ class DfMFusionWeightMetric(BaseMetric):
     ``moving_flags_file`` is the synthetic tree's ``synthetic_kitti.json``
     (``dfm.synthetic.generate``): each entry of its ``samples`` has
     ``sample_idx`` and ``label_moving``, one bool per line of the label
-    file (``DontCare`` lines included). Flag ``k`` belongs to instance
+    file (``DontCare`` lines included), matched by the info entry's own
+    ``sample_idx`` (the frame number). Flag ``k`` belongs to instance
     ``k`` of the info file; checked against the converter
     (``dfm.datasets.converters``): ``read_label`` keeps every non-empty
     label line in file order (the generator writes no empty line) and
@@ -169,17 +172,18 @@ class DfMFusionWeightMetric(BaseMetric):
         self.stride = stride
         self.min_baseline = float(min_baseline)
         self.backend_args = backend_args
-        self._instances: Optional[Dict[int, dict]] = None
+        self._instances: Optional[List[dict]] = None
         self._moving_flags: Optional[Dict[int, np.ndarray]] = None
 
-    def _load_instances(self) -> Dict[int, dict]:
-        """``sample_idx -> dict(bbox (M, 4), label (M,))`` of every
-        instance of the info file, in file order."""
+    def _load_instances(self) -> List[dict]:
+        """``dict(sample_idx, bbox (M, 4), label (M,))`` of every entry of
+        the info file's ``data_list``, in file order (``sample_idx`` is the
+        info's own, e.g. the KITTI frame number)."""
         infos = mmengine.load(self.ann_file, backend_args=self.backend_args)
         if not isinstance(infos, dict) or 'data_list' not in infos:
             raise ValueError(f'{_NAME}: ann_file {self.ann_file} is not a v2 '
                              "info file (a dict with 'data_list')")
-        out = {}
+        out = []
         for info in infos['data_list']:
             instances = info.get('instances', [])
             bbox = np.array([inst['bbox'] for inst in instances],
@@ -190,10 +194,12 @@ class DfMFusionWeightMetric(BaseMetric):
                     f'{_NAME}: ann_file sample {info["sample_idx"]} has a '
                     'bbox that is not finite x1, y1, x2, y2 with x1 <= x2, '
                     'y1 <= y2')
-            out[int(info['sample_idx'])] = dict(
-                bbox=bbox,
-                label=np.array([inst['bbox_label'] for inst in instances],
-                               dtype=np.int64))
+            out.append(
+                dict(
+                    sample_idx=int(info['sample_idx']),
+                    bbox=bbox,
+                    label=np.array([inst['bbox_label'] for inst in instances],
+                                   dtype=np.int64)))
         return out
 
     def _load_moving_flags(self) -> Dict[int, np.ndarray]:
@@ -215,15 +221,19 @@ class DfMFusionWeightMetric(BaseMetric):
             for s in samples
         }
 
-    def _objects(self, sample_idx: int) -> Dict[str, np.ndarray]:
-        """Boxes ``(K, 4)`` (original pixels) of the sample's cared objects
-        and, with moving flags, their ``(K,)`` flags."""
+    def _objects(self, position: int) -> Dict[str, np.ndarray]:
+        """Boxes ``(K, 4)`` (original pixels) of the cared objects of the
+        ``position``-th entry of the info file and, with moving flags, their
+        ``(K,)`` flags."""
         if self._instances is None:
             self._instances = self._load_instances()
-        if sample_idx not in self._instances:
-            raise ValueError(f'{_NAME}: sample_idx {sample_idx} is not in '
-                             f'ann_file {self.ann_file}')
-        inst = self._instances[sample_idx]
+        if not 0 <= position < len(self._instances):
+            raise ValueError(
+                f'{_NAME}: data sample sample_idx {position} is not an entry '
+                f'of ann_file {self.ann_file} ({len(self._instances)} '
+                'entries; the dataset index, as KittiMetric reads it)')
+        inst = self._instances[position]
+        sample_idx = inst['sample_idx']
         cared = inst['label'] != -1
         out = dict(bbox=inst['bbox'][cared])
         if self.moving_flags_file is not None:
