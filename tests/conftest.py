@@ -12,6 +12,10 @@ SHARED_DATA = REPO_ROOT.parent / 'shared' / 'data' / 'kitti_temporal_sample'
 # OpenMP's spin-waiting threads made single training steps of the tiny model
 # ~20x slower (30 s vs 1.3 s) whenever the cores were shared.
 os.environ.setdefault('OMP_NUM_THREADS', '1')
+# KittiMetric's numba parallel kernels share OpenMP with torch and would
+# reset torch to numba's thread count (the core count) after the first
+# evaluation in a process
+os.environ.setdefault('NUMBA_NUM_THREADS', '1')
 torch.set_num_threads(1)
 
 
