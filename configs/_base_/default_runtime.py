@@ -26,8 +26,11 @@ model_wrapper_cfg = dict(
     find_unused_parameters=False)
 
 vis_backends = [dict(type='LocalVisBackend')]
+# mmdet3d's Det3DLocalVisualizer with DfM's box drawing; it draws DfM's
+# multi-frame data samples (per-frame cam2img) for Det3DVisualizationHook
+# (tools/test.py --show-dir DIR --task mono_det)
 visualizer = dict(
-    type='Det3DLocalVisualizer', vis_backends=vis_backends, name='visualizer')
+    type='DfMLocalVisualizer', vis_backends=vis_backends, name='visualizer')
 
 log_processor = dict(type='LogProcessor', window_size=50, by_epoch=True)
 log_level = 'INFO'

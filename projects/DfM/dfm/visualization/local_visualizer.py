@@ -12,15 +12,24 @@ plane before projection and to the image after it.
 The canvas draws pixel ``(u, v)`` (centre at integer coordinates) over the
 square ``[u, u + 1] x [v, v + 1]`` of the matplotlib axes, so points are
 drawn at ``(u + 0.5, v + 0.5)``.
+
+``add_datasample`` (what mmdet3d's ``Det3DVisualizationHook`` calls, e.g.
+for ``tools/test.py --show-dir``) accepts DfM's multi-frame data samples,
+whose ``cam2img`` is the per-frame list of augmented projections: the boxes
+are drawn on the original current image that the hook loads from
+``img_path``.
 """
 from typing import Dict, List, Optional, Sequence, Tuple
 
+import mmcv
 import numpy as np
 from mmdet3d.registry import VISUALIZERS
-from mmdet3d.structures import CameraInstance3DBoxes
+from mmdet3d.structures import CameraInstance3DBoxes, Det3DDataSample
 from mmdet3d.visualization import Det3DLocalVisualizer
+from mmengine.dist import master_only
 from mmengine.structures import InstanceData
 
+from ..datasets.transforms import lift_pixel_matrix
 from .drawing import (BOX_EDGES, FOOTPRINT, FRONT_DIAGONALS, add_depth_legend,
                       class_palette, clip_segments, depth_to_rgb,
                       map_to_original_image, project_box_edges, weight_to_rgb)
@@ -40,6 +49,42 @@ def _as_camera_boxes(boxes, name: str) -> CameraInstance3DBoxes:
                          '(M, 7) array (x, y, z bottom centre, l, h, w, yaw '
                          f'in the camera frame), got shape {array.shape}')
     return CameraInstance3DBoxes(array.reshape(-1, 7))
+
+
+def is_multi_frame_sample(metainfo: dict) -> bool:
+    """Whether ``metainfo`` is a DfM multi-frame sample's: ``cam2img`` is
+    the per-frame ``(N+1, 4, 4)`` list rather than one matrix."""
+    cam2img = metainfo.get('cam2img')
+    return cam2img is not None and np.asarray(cam2img).ndim == 3
+
+
+def original_image_projection(metainfo: dict) -> np.ndarray:
+    """Projection of the sample's camera frame onto the current frame's
+    original image (before the pipeline's flip / resize / crop / pad).
+
+    The pipeline's ``cam2img[0] = A @ cam2img_ori (@ M with a flip)``, with
+    ``A`` the lift of ``img_aug_mat[0]`` (conventions, "Augmentation");
+    boxes are in the sample's (mirrored when flipped) camera frame, so
+    ``inv(A) @ cam2img[0]`` maps them to the original image's pixels.
+
+    Args:
+        metainfo: metainfo of a DfM data sample with ``cam2img`` (N+1 of
+            ``(4, 4)``) and ``img_aug_mat`` (N+1 of ``(3, 3)``).
+
+    Returns:
+        ``(4, 4)`` float64 matrix.
+    """
+    for key, shape in (('cam2img', (4, 4)), ('img_aug_mat', (3, 3))):
+        value = metainfo.get(key)
+        array = None if value is None else np.asarray(value, np.float64)
+        if array is None or array.ndim != 3 or array.shape[1:] != shape:
+            raise ValueError(
+                f'metainfo {key}: expected the per-frame list of {shape} '
+                'matrices (current frame first) of the DfM pipeline, got '
+                f'{None if array is None else array.shape}')
+    cam2img = np.asarray(metainfo['cam2img'][0], dtype=np.float64)
+    aug = np.asarray(metainfo['img_aug_mat'][0], dtype=np.float64)
+    return np.linalg.solve(lift_pixel_matrix(aug), cam2img)
 
 
 @VISUALIZERS.register_module()
@@ -256,6 +301,121 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
             self._draw_segments(segments, [colors[i] for i in owner],
                                 self.line_width)
         return self.get_image()
+
+    def _current_image(self, data_input: dict, metainfo: dict) -> np.ndarray:
+        """The original current image of ``data_input['img']`` (the hook's
+        image loaded from ``img_path``; a list of frames: the first)."""
+        image = data_input.get('img')
+        if isinstance(image, (list, tuple)) and len(image):
+            image = image[0]
+        ori_shape = tuple(metainfo.get('ori_shape', ()))[:2]
+        if not (isinstance(image, np.ndarray) and image.ndim == 3
+                and image.shape[2] == 3 and image.shape[:2] == ori_shape):
+            got = getattr(image, 'shape', type(image).__name__)
+            raise ValueError(
+                "data_input['img']: expected the original current image, "
+                f'an (H, W, 3) RGB array of ori_shape {ori_shape} (the '
+                f'file at img_path), got {got}')
+        return image
+
+    def _draw_boxes_panel(self, image: np.ndarray, instances: InstanceData,
+                          cam2img: np.ndarray, class_names: Sequence[str],
+                          with_scores: bool) -> np.ndarray:
+        """``image`` with the camera boxes of ``instances`` drawn."""
+        self.set_image(image)
+        if len(instances):
+            boxes = CameraInstance3DBoxes(
+                instances.bboxes_3d.tensor.detach().cpu())
+            scores = instances.scores_3d.detach().cpu().numpy(
+            ) if with_scores else None
+            self.draw_camera_boxes_3d(
+                boxes, cam2img,
+                instances.labels_3d.detach().cpu().numpy(), scores,
+                class_names)
+        return self.get_image()
+
+    @master_only
+    def add_datasample(self,
+                       name: str,
+                       data_input: dict,
+                       data_sample: Optional[Det3DDataSample] = None,
+                       draw_gt: bool = True,
+                       draw_pred: bool = True,
+                       show: bool = False,
+                       wait_time: float = 0,
+                       out_file: Optional[str] = None,
+                       o3d_save_path: Optional[str] = None,
+                       vis_task: str = 'mono_det',
+                       pred_score_thr: float = 0.3,
+                       step: int = 0,
+                       show_pcd_rgb: bool = False) -> None:
+        """Draw a data sample and save it to ``out_file`` or the backends
+        (``Det3DLocalVisualizer.add_datasample``'s interface and behaviour).
+
+        DfM multi-frame samples (see :func:`is_multi_frame_sample`) with
+        ``vis_task='mono_det'`` are drawn on the original current image
+        ``data_input['img']`` with :func:`original_image_projection`: the
+        predicted boxes with a score above ``pred_score_thr`` and, with
+        ``draw_gt``, the ground-truth boxes in a panel on the left. The
+        picture is written even when no box passes the threshold. Other
+        samples, and DfM samples with ``vis_task='lidar_det'``, go to
+        mmdet3d's implementation.
+
+        Raises:
+            ValueError: for a DfM sample with another ``vis_task`` (its
+                drawing reads one ``cam2img``), or without the original
+                current image in ``data_input['img']``.
+        """
+        metainfo = {} if data_sample is None else data_sample.metainfo
+        if not is_multi_frame_sample(metainfo) or vis_task in ('lidar_det',
+                                                               'lidar_seg'):
+            super().add_datasample(
+                name,
+                data_input,
+                data_sample=data_sample,
+                draw_gt=draw_gt,
+                draw_pred=draw_pred,
+                show=show,
+                wait_time=wait_time,
+                out_file=out_file,
+                o3d_save_path=o3d_save_path,
+                vis_task=vis_task,
+                pred_score_thr=pred_score_thr,
+                step=step,
+                show_pcd_rgb=show_pcd_rgb)
+            return
+        if vis_task != 'mono_det':
+            raise ValueError(
+                f'DfMLocalVisualizer: vis_task {vis_task!r} is not '
+                'supported for DfM multi-frame samples; use \'mono_det\' '
+                '(boxes on the current image) or \'lidar_det\'')
+        image = self._current_image(data_input, metainfo)
+        cam2img = original_image_projection(metainfo)
+        class_names = list((self.dataset_meta or {}).get('classes') or ())
+        panels = []
+        gt = data_sample.get('gt_instances_3d')
+        if draw_gt and gt is not None and 'bboxes_3d' in gt:
+            panels.append(
+                self._draw_boxes_panel(image, gt, cam2img, class_names, False))
+        pred = data_sample.get('pred_instances_3d')
+        if draw_pred and pred is not None and 'bboxes_3d' in pred:
+            pred = pred[pred.scores_3d > pred_score_thr]
+            panels.append(
+                self._draw_boxes_panel(image, pred, cam2img, class_names,
+                                       True))
+        drawn = np.concatenate(panels, axis=1) if panels else image
+        if show:
+            self.show(
+                drawn_img_3d=drawn,
+                win_name=name,
+                wait_time=wait_time,
+                vis_task=vis_task)
+        if out_file is not None:
+            if not out_file.endswith(('.png', '.jpg')):
+                out_file = f'{out_file}.png'
+            mmcv.imwrite(drawn[..., ::-1], out_file)
+        else:
+            self.add_image(name, drawn, step)
 
     def render(self,
                image: np.ndarray,
