@@ -231,9 +231,13 @@ def train(args: argparse.Namespace, configs: Sequence[str]) -> None:
         time.sleep(5)
 
 
-def row_dir(args: argparse.Namespace, row: str) -> str:
-    return osp.join(args.work_dir, 'eval',
-                    row.replace(' ', '_').replace(',', ''))
+def eval_dir(args: argparse.Namespace, train_config: str,
+             test_config: str) -> str:
+    """Where the evaluation of ``train_config``'s checkpoint with
+    ``test_config`` goes (rows sharing both share it)."""
+    name = train_config if train_config == test_config else \
+        f'{train_config}__{test_config}'
+    return osp.join(args.work_dir, 'eval', name)
 
 
 def evaluate(args: argparse.Namespace, rows: Dict[str,
@@ -243,7 +247,7 @@ def evaluate(args: argparse.Namespace, rows: Dict[str,
     written."""
     metrics = {}
     for row, (train_config, test_config) in rows.items():
-        out = row_dir(args, row)
+        out = eval_dir(args, train_config, test_config)
         checkpoint = checkpoint_path(args, train_config)
         cmd = [
             sys.executable, 'tools/test.py',
