@@ -52,20 +52,36 @@ RENDER_ARGS = dict(
     max_object_depth=25,
     static_camera_fraction=0.25)
 
-# row name -> (training config, evaluation config)
+# row name -> (training config, evaluation config, factor on the pose error
+# of the evaluation)
 ABLATION_ROWS = {
-    'mono only': (f'{STUDY}-mono-only', f'{STUDY}-mono-only'),
-    'stereo only': (f'{STUDY}-stereo-only', f'{STUDY}-stereo-only'),
-    'fused, point-wise': (STUDY, STUDY),
-    'fused, shared conv': (f'{STUDY}-shared', f'{STUDY}-shared'),
-    'fused, group-wise': (f'{STUDY}-group-wise', f'{STUDY}-group-wise'),
+    'mono only': (f'{STUDY}-mono-only', f'{STUDY}-mono-only', 1),
+    'stereo only': (f'{STUDY}-stereo-only', f'{STUDY}-stereo-only', 1),
+    'fused, point-wise': (STUDY, STUDY, 1),
+    'fused, shared conv': (f'{STUDY}-shared', f'{STUDY}-shared', 1),
+    'fused, group-wise': (f'{STUDY}-group-wise', f'{STUDY}-group-wise', 1),
 }
-POSE_ROWS = {
-    'exact pose': (STUDY, STUDY),
-    'noisy pose': (STUDY, f'{STUDY}-noisy-pose'),
-    'noisy pose, refined': (f'{STUDY}-refine', f'{STUDY}-refine'),
-    'pose-free': (f'{STUDY}-pose-free', f'{STUDY}-pose-free'),
-}
+
+
+def pose_rows(large_noise_scale: float) -> Dict[str, tuple]:
+    """The pose table's rows; ``large_noise_scale`` adds the noisy rows
+    again with that many times the pose error at test time."""
+    rows = {
+        'exact pose': (STUDY, STUDY, 1),
+        'noisy pose': (STUDY, f'{STUDY}-noisy-pose', 1),
+        'noisy pose, refined': (f'{STUDY}-refine', f'{STUDY}-refine', 1),
+    }
+    if large_noise_scale != 1:
+        scale = f'{large_noise_scale:g}'
+        rows[f'noisy pose x{scale}'] = (STUDY, f'{STUDY}-noisy-pose',
+                                        large_noise_scale)
+        rows[f'noisy pose x{scale}, refined'] = (f'{STUDY}-refine',
+                                                 f'{STUDY}-refine',
+                                                 large_noise_scale)
+    rows['pose-free'] = (f'{STUDY}-pose-free', f'{STUDY}-pose-free', 1)
+    return rows
+
+
 KITTI = 'Kitti metric/pred_instances_3d/KITTI/'
 DIFFICULTIES = ('easy', 'moderate', 'hard')
 DEPTH_COLUMNS = ('median_err', 'err>0.2m', 'err>0.4m', 'err>0.8m', 'err>1.6m')
@@ -104,6 +120,12 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         help='pose error of the noisy rows, metres (default: the configs\' '
         '0.05)')
     parser.add_argument(
+        '--large-noise-scale',
+        type=float,
+        default=10,
+        help='the pose table also evaluates the noisy rows with this many '
+        'times the pose error (1: not)')
+    parser.add_argument(
         '--retrain',
         action='store_true',
         help='train again even where a checkpoint exists')
@@ -112,6 +134,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         parser.error('--jobs and --threads must be >= 1')
     if args.max_iters is not None and args.max_iters < 6:
         parser.error('--max-iters must be >= 6')
+    if not args.large_noise_scale > 0:
+        parser.error('--large-noise-scale must be > 0')
     return args
 
 
@@ -154,9 +178,12 @@ def render_data(args: argparse.Namespace) -> None:
         _wait({args.data_root: proc}, step)
 
 
-def data_options(args: argparse.Namespace, config: str) -> List[str]:
+def data_options(args: argparse.Namespace,
+                 config: str,
+                 test_noise_scale: float = 1) -> List[str]:
     """``--cfg-options`` pointing a study config at ``--data-root`` and at
-    the requested schedule and pose noise."""
+    the requested schedule and pose noise (times ``test_noise_scale`` in
+    the val/test pipelines)."""
     root = args.data_root.rstrip('/') + '/'
     ann = root + 'kitti_infos_val.pkl'
     opts = [
@@ -189,10 +216,12 @@ def data_options(args: argparse.Namespace, config: str) -> List[str]:
             if step['type'] != 'PerturbCur2Prev':
                 continue
             prefix = f'{split}_dataloader.dataset.pipeline.{i}'
-            if args.noise_rotation_deg is not None:
-                opts.append(f'{prefix}.rotation_deg={args.noise_rotation_deg}')
-            if args.noise_translation is not None:
-                opts.append(f'{prefix}.translation={args.noise_translation}')
+            scale = 1 if split == 'train' else test_noise_scale
+            for key, value in (('rotation_deg', args.noise_rotation_deg),
+                               ('translation', args.noise_translation)):
+                if value is not None or scale != 1:
+                    value = step[key] if value is None else value
+                    opts.append(f'{prefix}.{key}={value * scale:g}')
     return opts
 
 
@@ -231,12 +260,14 @@ def train(args: argparse.Namespace, configs: Sequence[str]) -> None:
         time.sleep(5)
 
 
-def eval_dir(args: argparse.Namespace, train_config: str,
-             test_config: str) -> str:
+def eval_dir(args: argparse.Namespace, train_config: str, test_config: str,
+             noise_scale: float) -> str:
     """Where the evaluation of ``train_config``'s checkpoint with
-    ``test_config`` goes (rows sharing both share it)."""
+    ``test_config`` goes (rows sharing both and the noise share it)."""
     name = train_config if train_config == test_config else \
         f'{train_config}__{test_config}'
+    if noise_scale != 1:
+        name += f'__noise_x{noise_scale:g}'
     return osp.join(args.work_dir, 'eval', name)
 
 
@@ -246,14 +277,14 @@ def evaluate(args: argparse.Namespace, rows: Dict[str,
     result is reused when it ran the same command after the checkpoint was
     written."""
     metrics = {}
-    for row, (train_config, test_config) in rows.items():
-        out = eval_dir(args, train_config, test_config)
+    for row, (train_config, test_config, noise_scale) in rows.items():
+        out = eval_dir(args, train_config, test_config, noise_scale)
         checkpoint = checkpoint_path(args, train_config)
         cmd = [
             sys.executable, 'tools/test.py',
             osp.join(CONFIG_DIR,
                      test_config + '.py'), checkpoint, '--work-dir', out,
-            '--cfg-options', *data_options(args, test_config)
+            '--cfg-options', *data_options(args, test_config, noise_scale)
         ]
         command_file = osp.join(out, 'command.json')
         done = sorted(glob.glob(osp.join(out, '2*', '2*.json')))
@@ -401,8 +432,11 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     studies = ['ablation', 'pose'] if args.study == 'all' else [args.study]
     start = time.time()
     render_data(args)
-    rows = {'ablation': ABLATION_ROWS, 'pose': POSE_ROWS}
-    train(args, [cfg for s in studies for cfg, _ in rows[s].values()])
+    rows = {
+        'ablation': ABLATION_ROWS,
+        'pose': pose_rows(args.large_noise_scale)
+    }
+    train(args, [row[0] for s in studies for row in rows[s].values()])
     for study in studies:
         metrics = evaluate(args, rows[study])
         text = report(args, study, metrics, time.time() - start)

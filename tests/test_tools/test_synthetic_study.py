@@ -67,6 +67,33 @@ def test_overrides_reach_the_configs():
     assert (noise[0].rotation_deg, noise[0].translation) == (0.13, 0.05)
 
 
+def test_large_noise_rows_scale_the_test_error_only():
+    args = study.parse_args(['pose', '--large-noise-scale', '10'])
+    rows = study.pose_rows(args.large_noise_scale)
+    assert rows['noisy pose x10'] == (study.STUDY, f'{study.STUDY}-noisy-pose',
+                                      10)
+    assert rows['noisy pose x10, refined'][2] == 10
+    assert list(study.pose_rows(1)) == [
+        'exact pose', 'noisy pose', 'noisy pose, refined', 'pose-free'
+    ]
+    cfg = Config.fromfile(
+        str(Path(study.CONFIG_DIR) / f'{study.STUDY}-refine.py'))
+    cfg.merge_from_dict({
+        key: DictAction._parse_iterable(value)
+        for key, value in (
+            o.split('=', 1)
+            for o in study.data_options(args, f'{study.STUDY}-refine', 10))
+    })
+    for split, expected in (('train', (0.13, 0.05)), ('test', (1.3, 0.5))):
+        noise = [
+            t for t in cfg[f'{split}_dataloader'].dataset.pipeline
+            if t['type'] == 'PerturbCur2Prev'
+        ]
+        assert (noise[0].rotation_deg, noise[0].translation) == expected
+    assert study.eval_dir(args, 'a', 'b', 10).endswith('a__b__noise_x10')
+    assert study.eval_dir(args, 'a', 'a', 1).endswith('eval/a')
+
+
 def test_tables_show_the_metrics():
     kitti = study.KITTI
     metrics = {
