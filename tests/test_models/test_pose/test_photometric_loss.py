@@ -103,7 +103,31 @@ def test_textureless_frames_give_zero_for_any_pose():
                                   torch.full((1, HEIGHT, WIDTH), 5.),
                                   _cam2img(), cur2prev[None, None])
     assert torch.isfinite(loss) and loss.abs() < 1e-5
-    assert 0 < maps['counted'].float().mean() < 1  # parts leave the view
+    # the pixels that leave the view count too, with the identity error
+    assert maps['counted'].all()
+    assert (maps['reprojection'] >= 1e3).any()
+
+
+def test_leaving_the_view_does_not_lower_the_loss():
+    """A pose that moves every pixel out of the preceding image must not
+    beat the true pose (a loss of 0 over no pixel would be a degenerate
+    optimum of pose-free training): such pixels take the identity error."""
+    img_cur, img_prev, depth, cur2prev = _lateral_pair()
+    true_loss, _ = photometric_loss(img_cur, img_prev, depth, _cam2img(),
+                                    cur2prev)
+    away = torch.eye(4, dtype=torch.float64)[None, None].clone()
+    away[..., 0, 3] = 50.0  # 50 m sideways: nothing stays in view
+    away_loss, maps = photometric_loss(img_cur, img_prev, depth, _cam2img(),
+                                       away)
+    assert not (maps['reprojection'] < 1e3).any()
+    assert maps['counted'].all()
+    identity = photometric_error(img_cur, img_prev[:, 0]).mean()
+    torch.testing.assert_close(away_loss, identity)
+    assert away_loss > 5 * true_loss
+    for automask in (True, False):
+        loss, _ = photometric_loss(
+            img_cur, img_prev, depth, _cam2img(), away, automask=automask)
+        torch.testing.assert_close(loss, identity)
 
 
 def test_lateral_plane_synthesis_is_exact():
@@ -121,17 +145,19 @@ def test_lateral_plane_synthesis_is_exact():
     assert (warped[0, 0][:, ~valid[0, 0]] == 0).all()
     loss, maps = photometric_loss(img_cur, img_prev, depth, _cam2img(),
                                   cur2prev)
-    assert loss < 1e-4
-    # counted: valid with the whole 3x3 SSIM window valid (one column less)
+    # synthesized exactly where the whole 3x3 SSIM window is valid (one
+    # column less); the columns beyond take the (constant) identity error
     last = int(valid[0, 0, 0].nonzero().max())
-    assert maps['counted'][..., :last].all()
-    assert not maps['counted'][..., last:].any()
+    assert maps['counted'].all()
+    assert maps['error'][..., :last].max() < 1e-4
+    identity = photometric_error(img_cur, img_prev[:, 0])
+    torch.testing.assert_close(maps['error'][..., last:], identity[..., last:])
     # a wrong pose or depth costs; so does no motion
     for scale in (0.5, 1.5, 0.):
         wrong = cur2prev.clone()
         wrong[..., 0, 3] *= scale
         assert photometric_loss(img_cur, img_prev, depth, _cam2img(),
-                                wrong)[0] > 0.02
+                                wrong)[0] > loss + 0.02
 
 
 def test_flip_canonical_space_identity():
@@ -199,8 +225,8 @@ def test_two_frames_take_the_better_one_per_pixel():
                                   depth, cam2img,
                                   torch.cat([cur2prev, static], 1))
     bad, _ = photometric_loss(img_cur, noise, depth, cam2img[:, :2], cur2prev)
-    assert bad > 10 * good
-    seen = good_maps['counted']
+    assert bad > 3 * good
+    seen = good_maps['automask']
     assert (maps['error'][seen] <= good_maps['error'][seen] + 1e-6).all()
     assert maps['error'][seen].mean() < 1e-4
     # the noise frame alone fills the columns the good frame cannot see

@@ -19,8 +19,12 @@ Masks, combined per pixel:
   preceding image (inside ``img_shape`` when the batch is padded), and so do
   its 8 neighbours (the 3x3 SSIM window then never reads the zeros of an
   invalid sample). With several preceding frames the per-pixel minimum over
-  the frames valid there is used (monodepth2); a pixel counts if any frame
-  is valid.
+  the frames valid there is used (monodepth2). A pixel that no frame can
+  synthesize still counts, with the identity error (the un-warped preceding
+  image, constant): otherwise a pose that moves every pixel out of view
+  would reach a loss of 0 -- a degenerate optimum that pose-free training
+  otherwise falls into. Counted are the pixels with a positive depth inside
+  ``img_shape`` (eroded like the validity) of samples with a frame.
 - *auto-mask* (monodepth2): the loss is ``min(reprojection error, identity
   error)`` where the identity error compares the current image with the
   un-warped preceding one, so pixels that the un-warped image already
@@ -31,8 +35,8 @@ Masks, combined per pixel:
   ``(B, H, W)`` restricts the pixels (e.g. where the depth is trusted).
 
 The loss is the mean over the counted pixels of the batch; with none (all
-frames masked out, or nothing valid) it is exactly 0 and still connected to
-the graph. Identical frames with the identity pose give 0.
+frames masked out, or no usable depth) it is exactly 0 and still connected
+to the graph. Identical frames with the identity pose give 0.
 
 Smoothness (monodepth2's ``get_smooth_loss``): the inverse depth divided by
 its per-sample mean, first differences along x and y weighted by
@@ -243,7 +247,8 @@ def photometric_loss(
         per-pixel loss), ``reprojection`` (the minimum over frames of the
         reprojection error, ``_INVALID_ERROR`` where no frame is valid),
         ``counted`` (bool, pixels in the mean) and ``automask`` (bool,
-        reprojection below identity error; all True without auto-masking).
+        pixels whose error is the reprojection error: below the identity
+        error, or, without auto-masking, valid in some frame).
     """
     _check_images(img_cur, 'img_cur', 4)
     _check_images(img_prev, 'img_prev', 5)
@@ -266,25 +271,37 @@ def photometric_loss(
                          f' got {tuple(pixel_mask.shape)}')
     warped, valid = synthesize_view(img_prev, depth, cam2img, cur2prev,
                                     img_shape)
-    valid = _erode(valid) & frame_mask.bool()[:, :, None, None]
+    frame_mask = frame_mask.bool()
+    valid = _erode(valid) & frame_mask[:, :, None, None]
     flat_cur = img_cur.unsqueeze(1).expand_as(img_prev).flatten(0, 1)
     reproj = photometric_error(flat_cur, warped.flatten(0, 1),
                                alpha).unflatten(0, (batch, num_prev))
     reproj = torch.where(valid, reproj, reproj.new_tensor(_INVALID_ERROR))
     reproj_min = reproj.amin(dim=1)
-    counted = valid.any(dim=1)
+    identity = photometric_error(flat_cur, img_prev.flatten(0, 1),
+                                 alpha).unflatten(0, (batch, num_prev))
+    identity = torch.where(frame_mask[:, :, None, None], identity,
+                           identity.new_tensor(_INVALID_ERROR))
+    identity_min = identity.amin(dim=1).detach()
+    # every usable pixel of a sample with a frame counts, whether or not it
+    # reprojects into a preceding image: one that does not takes the
+    # identity error, so leaving the view never lowers the loss
+    usable = depth > 0
+    if img_shape is not None:
+        rows = torch.arange(height, device=depth.device)
+        cols = torch.arange(width, device=depth.device)
+        shape = img_shape.to(depth.device)
+        usable = usable & (rows[None, :, None] < shape[:, None, None, 0]) & (
+            cols[None, None, :] < shape[:, None, None, 1])
+    counted = _erode(usable) & frame_mask.any(dim=1)[:, None, None]
     if pixel_mask is not None:
         counted = counted & pixel_mask.bool()
-    error = reproj_min
-    below = torch.ones_like(counted)
+    reprojected = valid.any(dim=1)
     if automask:
-        identity = photometric_error(flat_cur, img_prev.flatten(0, 1),
-                                     alpha).unflatten(0, (batch, num_prev))
-        identity = torch.where(frame_mask[:, :, None, None], identity,
-                               identity.new_tensor(_INVALID_ERROR))
-        identity_min = identity.amin(dim=1).detach()
         below = reproj_min < identity_min
-        error = torch.where(below, reproj_min, identity_min)
+    else:
+        below = reprojected
+    error = torch.where(below, reproj_min, identity_min)
     weight = counted.to(error.dtype)
     loss = (error * weight).sum() / weight.sum().clamp_min(1)
     return loss, dict(
