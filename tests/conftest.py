@@ -1,5 +1,6 @@
 import os
 from pathlib import Path
+from typing import Optional
 
 import pytest
 import torch
@@ -17,6 +18,43 @@ os.environ.setdefault('OMP_NUM_THREADS', '1')
 # evaluation in a process
 os.environ.setdefault('NUMBA_NUM_THREADS', '1')
 torch.set_num_threads(1)
+
+
+@pytest.fixture(scope='session')
+def make_synthetic_tree(tmp_path_factory):
+    """``make_synthetic_tree(name, num_train, num_val, seed,
+    keep_prev_offset=None, **synthetic_config)``: a synthetic KITTI tree
+    rendered (``dfm.synthetic``) and converted
+    (``create_kitti_temporal_infos``) in a fresh tmp folder; with
+    ``keep_prev_offset=k`` only the ``_0k`` preceding images are kept, so
+    the frame selection is deterministic."""
+
+    def build(name: str,
+              num_train: int,
+              num_val: int,
+              seed: int,
+              keep_prev_offset: Optional[int] = None,
+              **synthetic_config) -> Path:
+        from dfm.datasets.converters import create_kitti_temporal_infos
+        from dfm.synthetic import SyntheticConfig, make_synthetic_kitti
+
+        root = tmp_path_factory.mktemp(name) / 'kitti'
+        make_synthetic_kitti(
+            str(root),
+            num_train=num_train,
+            num_val=num_val,
+            seed=seed,
+            config=SyntheticConfig(**synthetic_config),
+            workers=1,
+            progress=False)
+        if keep_prev_offset is not None:
+            for path in (root / 'training' / 'prev_2').glob('*.png'):
+                if not path.name.endswith(f'_{keep_prev_offset:02d}.png'):
+                    path.unlink()
+        create_kitti_temporal_infos(root, show_progress=False)
+        return root
+
+    return build
 
 
 @pytest.fixture(scope='session')

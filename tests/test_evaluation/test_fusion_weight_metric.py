@@ -274,28 +274,20 @@ AUG_PIPELINE = [
 
 
 @pytest.fixture(scope='module')
-def synthetic_tree(tmp_path_factory):
+def synthetic_tree(make_synthetic_tree):
     """4 val samples at 373x112 (seed 7: one static-camera drive, moving
     and static objects, DontCare lines before cared ones), with infos; 2
     train samples come first, so the val frames are 2..5 at dataset
     indices 0..3."""
-    from dfm.datasets.converters import create_kitti_temporal_infos
-    from dfm.synthetic import SyntheticConfig, make_synthetic_kitti
-    root = tmp_path_factory.mktemp('fusion_weight') / 'synthetic_kitti'
-    make_synthetic_kitti(
-        str(root),
+    return make_synthetic_tree(
+        'fusion_weight',
         num_train=2,
         num_val=4,
         seed=7,
-        config=SyntheticConfig(
-            image_scale=0.3,
-            static_camera_fraction=0.5,
-            moving_object_fraction=0.5,
-            max_object_depth=20),
-        workers=1,
-        progress=False)
-    create_kitti_temporal_infos(root, show_progress=False)
-    return root
+        image_scale=0.3,
+        static_camera_fraction=0.5,
+        moving_object_fraction=0.5,
+        max_object_depth=20)
 
 
 def _cells_of(boxes, num_rows, num_cols):

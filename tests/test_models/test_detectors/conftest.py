@@ -28,8 +28,11 @@ def tiny_cfg() -> Config:
     return Config.fromfile(str(TINY_CONFIG))
 
 
-def pipeline(flip: bool) -> List[dict]:
-    """The DfM loading pipeline with a deterministic flip (or none)."""
+def pipeline(flip: bool,
+             crop_height: int = CROP_HEIGHT,
+             size_divisor: int = 32) -> List[dict]:
+    """The DfM loading pipeline with a deterministic flip (or none), a
+    bottom crop and padding."""
     return [
         dict(
             type='LoadPointsFromFile',
@@ -44,8 +47,8 @@ def pipeline(flip: bool) -> List[dict]:
             with_label_3d=True),
         dict(type='LoadMultiFrameImages'),
         dict(type='MultiFrameRandomFlip', prob=1.0 if flip else 0.0),
-        dict(type='MultiFrameBottomCrop', crop_height=CROP_HEIGHT),
-        dict(type='MultiFramePad', size_divisor=32),
+        dict(type='MultiFrameBottomCrop', crop_height=crop_height),
+        dict(type='MultiFramePad', size_divisor=size_divisor),
         dict(type='PointsToDepthMap'),
         dict(
             type='PackDfMInputs',
@@ -57,29 +60,24 @@ def pipeline(flip: bool) -> List[dict]:
 
 
 @pytest.fixture(scope='session')
-def synthetic_root(tmp_path_factory) -> Path:
+def dfm_pipeline() -> Callable:
+    """:func:`pipeline`, for the tests of this folder."""
+    return pipeline
+
+
+@pytest.fixture(scope='session')
+def synthetic_root(make_synthetic_tree) -> Path:
     """A converted one-sample synthetic tree with a moving camera; only the
     3rd preceding frame is kept, so the frame selection is deterministic."""
-    from dfm.datasets.converters import create_kitti_temporal_infos
-    from dfm.synthetic import SyntheticConfig, make_synthetic_kitti
-
-    root = tmp_path_factory.mktemp('synthetic') / 'kitti'
-    make_synthetic_kitti(
-        str(root),
+    return make_synthetic_tree(
+        'synthetic',
         num_train=1,
         num_val=0,
         seed=3,
-        config=SyntheticConfig(
-            image_scale=SYNTHETIC_SCALE,
-            static_camera_fraction=0.0,
-            late_start_fraction=0.0),
-        workers=1,
-        progress=False)
-    for path in (root / 'training' / 'prev_2').glob('*.png'):
-        if not path.name.endswith('_03.png'):
-            path.unlink()
-    create_kitti_temporal_infos(root, show_progress=False)
-    return root
+        keep_prev_offset=3,
+        image_scale=SYNTHETIC_SCALE,
+        static_camera_fraction=0.0,
+        late_start_fraction=0.0)
 
 
 @pytest.fixture(scope='session')

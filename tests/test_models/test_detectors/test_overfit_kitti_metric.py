@@ -27,7 +27,6 @@ the model is used); the untrained model scores 0.
 import copy
 import math
 from pathlib import Path
-from typing import List
 
 import numpy as np
 import pytest
@@ -52,33 +51,6 @@ MIN_EVAL_BOXES = 41
 DEPTH_MAX = 18.0
 CROP_HEIGHT = 48  # bottom rows of the 75x248 images (scale 0.2)
 PAD_DIVISOR = 16
-
-
-def pipeline() -> List[dict]:
-    """The DfM loading pipeline without random augmentation."""
-    return [
-        dict(
-            type='LoadPointsFromFile',
-            coord_type='LIDAR',
-            load_dim=4,
-            use_dim=4),
-        dict(
-            type='LoadAnnotations3D',
-            with_bbox=True,
-            with_label=True,
-            with_bbox_3d=True,
-            with_label_3d=True),
-        dict(type='LoadMultiFrameImages'),
-        dict(type='MultiFrameBottomCrop', crop_height=CROP_HEIGHT),
-        dict(type='MultiFramePad', size_divisor=PAD_DIVISOR),
-        dict(type='PointsToDepthMap'),
-        dict(
-            type='PackDfMInputs',
-            keys=[
-                'img', 'gt_bboxes', 'gt_bboxes_labels', 'gt_bboxes_3d',
-                'gt_labels_3d', 'depth_map', 'fg_mask'
-            ])
-    ]
 
 
 def car_only_config(tiny_cfg: Config) -> Config:
@@ -120,32 +92,21 @@ def one_thread():
 
 
 @pytest.fixture(scope='module')
-def overfit_root(tmp_path_factory) -> Path:
+def overfit_root(make_synthetic_tree) -> Path:
     """A converted four-sample synthetic tree with a moving camera and
     objects within 12 m (so that KITTI's 25 px Moderate height holds at
     scale 0.2); only the 3rd preceding frame is kept (deterministic frame
     selection)."""
-    from dfm.datasets.converters import create_kitti_temporal_infos
-    from dfm.synthetic import SyntheticConfig, make_synthetic_kitti
-
-    root = tmp_path_factory.mktemp('overfit') / 'kitti'
-    make_synthetic_kitti(
-        str(root),
+    return make_synthetic_tree(
+        'overfit',
         num_train=NUM_SAMPLES,
         num_val=0,
         seed=3,
-        config=SyntheticConfig(
-            image_scale=0.2,
-            static_camera_fraction=0.0,
-            late_start_fraction=0.0,
-            max_object_depth=12.0),
-        workers=1,
-        progress=False)
-    for path in (root / 'training' / 'prev_2').glob('*.png'):
-        if not path.name.endswith('_03.png'):
-            path.unlink()
-    create_kitti_temporal_infos(root, show_progress=False)
-    return root
+        keep_prev_offset=3,
+        image_scale=0.2,
+        static_camera_fraction=0.0,
+        late_start_fraction=0.0,
+        max_object_depth=12.0)
 
 
 def num_moderate_cars(infos: dict) -> int:
@@ -215,14 +176,15 @@ def kitti_ap40(model, samples: list, make_batch, ann_file: Path,
 
 
 def test_overfit_scores_high_kitti_ap(tiny_cfg, overfit_root, make_batch,
-                                      tmp_path, one_thread):
+                                      dfm_pipeline, tmp_path, one_thread):
     cfg = car_only_config(tiny_cfg)
     dataset = DATASETS.build(
         dict(
             type='MultiFrameKittiDataset',
             data_root=str(overfit_root),
             ann_file='kitti_infos_train.pkl',
-            pipeline=pipeline(),
+            # no random augmentation
+            pipeline=dfm_pipeline(False, CROP_HEIGHT, PAD_DIVISOR),
             metainfo=dict(classes=CLASSES),
             box_type_3d='Camera',
             serialize_data=False))
