@@ -79,6 +79,8 @@ def pose_rows(large_noise_scale: float) -> Dict[str, tuple]:
                                                  f'{STUDY}-refine',
                                                  large_noise_scale)
     rows['pose-free'] = (f'{STUDY}-pose-free', f'{STUDY}-pose-free', 1)
+    rows['pose-free, pose-supervised training'] = (
+        f'{STUDY}-pose-free-supervised', f'{STUDY}-pose-free-supervised', 1)
     return rows
 
 

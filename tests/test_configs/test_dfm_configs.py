@@ -73,5 +73,10 @@ def test_study_variants():
     free = load(f'{STUDY}-pose-free')
     assert free.model.pose_head['mode'] == 'pose_free'
     assert not pipeline_noise(free, 'test')
+    supervised = load(f'{STUDY}-pose-free-supervised')
+    assert supervised.model.pose_head['loss_pose'] == dict(
+        translation_weight=1.0, rotation_weight=1.0)
+    supervised.model.pose_head.loss_pose = None
+    assert supervised.model == free.model
     for cfg in (refine, free):
         assert cfg.test_evaluator[-1]['type'] == 'DfMPoseMetric'

@@ -74,7 +74,8 @@ def test_large_noise_rows_scale_the_test_error_only():
                                       10)
     assert rows['noisy pose x10, refined'][2] == 10
     assert list(study.pose_rows(1)) == [
-        'exact pose', 'noisy pose', 'noisy pose, refined', 'pose-free'
+        'exact pose', 'noisy pose', 'noisy pose, refined', 'pose-free',
+        'pose-free, pose-supervised training'
     ]
     cfg = Config.fromfile(
         str(Path(study.CONFIG_DIR) / f'{study.STUDY}-refine.py'))
