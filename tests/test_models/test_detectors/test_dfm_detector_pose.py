@@ -84,6 +84,14 @@ def test_pose_free_pose_loss_uses_dataset_pose(tiny_cfg, packed_samples,
     motion = np.asarray(packed_samples['plain']['data_samples'].cur2prev)
     assert float(losses['loss_pose_translation']) == pytest.approx(
         np.abs(motion[0, :3, 3]).sum(), rel=0.05)
+    # a frame whose dataset pose is unknown has no target (its identity
+    # placeholder must not pull the prediction)
+    unknown = copy.deepcopy(packed_samples['plain'])
+    unknown['data_samples'].set_metainfo(
+        dict(cur2prev=np.eye(4)[None], pose_valid=np.zeros(1, bool)))
+    losses = model(**make_batch(model, [unknown], training=True), mode='loss')
+    assert float(losses['loss_pose_translation']) == 0
+    assert float(losses['loss_pose_rotation']) == 0
     no_pose = make_batch(
         model, [without_pose(packed_samples['plain'])], training=True)
     with pytest.raises(ValueError, match='target pose'):

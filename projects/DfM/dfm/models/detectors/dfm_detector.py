@@ -397,8 +397,9 @@ class DfMDetector(Base3DDetector):
                 of the used frames, current first.
             geometry (dict): from :meth:`_batch_geometry`, updated in place:
                 ``cur2prev`` becomes the detached prediction (and, in
-                ``'pose_free'`` mode, ``pose_valid`` all True); the given
-                pose is kept as ``cur2prev_given``.
+                ``'pose_free'`` mode, ``pose_valid`` all True: every frame
+                is warped); the given pose and validity are kept as
+                ``cur2prev_given`` and ``pose_known``.
 
         Returns:
             dict: the head's raw output and ``cur2prev_pred`` (B, F - 1, 4,
@@ -411,6 +412,7 @@ class DfMDetector(Base3DDetector):
                                               geometry['pose_valid'])
         if given is not None:
             geometry['cur2prev_given'] = given
+        geometry['pose_known'] = geometry['pose_valid']
         if self.pose_free:
             geometry['pose_valid'] = torch.ones_like(geometry['pose_valid'])
         geometry['cur2prev'] = cur2prev_pred.detach()
@@ -650,7 +652,8 @@ class DfMDetector(Base3DDetector):
         geometry = feats['geometry']
         kwargs = dict(
             cur2prev=geometry.get('cur2prev_given'),
-            pose_valid=geometry['pose_valid'],
+            # frames whose dataset pose is unknown have no pose target
+            pose_valid=geometry['pose_known'],
             static_camera=geometry['static_camera'],
             img_shape=geometry['img_shape'])
         if self.pose_head.loss_pose_cfg is not None:
