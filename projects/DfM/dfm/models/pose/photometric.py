@@ -199,13 +199,20 @@ def synthesize_view(
         padding_mode='zeros',
         align_corners=True).unflatten(0, (batch, num_prev))
     if img_shape is not None:
-        rows = torch.arange(height, device=depth.device)
-        cols = torch.arange(width, device=depth.device)
-        shape = img_shape.to(depth.device)
-        inside = ((rows[None, :, None] < shape[:, None, None, 0])
-                  & (cols[None, None, :] < shape[:, None, None, 1]))
-        valid = valid & inside[:, None]
+        valid = valid & _inside(img_shape, height, width, depth.device)[:,
+                                                                        None]
     return warped, valid
+
+
+def _inside(img_shape: Tensor, height: int, width: int,
+            device: torch.device) -> Tensor:
+    """``(B, H, W)`` bool: pixels within each sample's un-padded ``(H_i,
+    W_i)`` of the ``(B, 2)`` ``img_shape``."""
+    rows = torch.arange(height, device=device)
+    cols = torch.arange(width, device=device)
+    shape = img_shape.to(device)
+    return ((rows[None, :, None] < shape[:, None, None, 0])
+            & (cols[None, None, :] < shape[:, None, None, 1]))
 
 
 def _erode(mask: Tensor) -> Tensor:
@@ -288,11 +295,7 @@ def photometric_loss(
     # identity error, so leaving the view never lowers the loss
     usable = depth > 0
     if img_shape is not None:
-        rows = torch.arange(height, device=depth.device)
-        cols = torch.arange(width, device=depth.device)
-        shape = img_shape.to(depth.device)
-        usable = usable & (rows[None, :, None] < shape[:, None, None, 0]) & (
-            cols[None, None, :] < shape[:, None, None, 1])
+        usable = usable & _inside(img_shape, height, width, depth.device)
     counted = _erode(usable) & frame_mask.any(dim=1)[:, None, None]
     if pixel_mask is not None:
         counted = counted & pixel_mask.bool()
