@@ -37,7 +37,10 @@ import os.path as osp
 import subprocess
 import sys
 import time
+from functools import lru_cache
 from typing import Dict, List, Optional, Sequence
+
+from mmengine.config import Config
 
 REPO = osp.dirname(osp.dirname(osp.abspath(__file__)))
 CONFIG_DIR = osp.join(REPO, 'configs', 'dfm')
@@ -180,6 +183,12 @@ def render_data(args: argparse.Namespace) -> None:
         _wait({args.data_root: proc}, step)
 
 
+@lru_cache(maxsize=None)
+def load_config(config: str) -> Config:
+    """A study config by name, parsed once (read-only here)."""
+    return Config.fromfile(osp.join(CONFIG_DIR, config + '.py'))
+
+
 def data_options(args: argparse.Namespace,
                  config: str,
                  test_noise_scale: float = 1) -> List[str]:
@@ -194,8 +203,7 @@ def data_options(args: argparse.Namespace,
         f'test_dataloader.dataset.data_root={root}',
         f'val_evaluator.0.ann_file={ann}', f'test_evaluator.0.ann_file={ann}'
     ]
-    from mmengine.config import Config
-    cfg = Config.fromfile(osp.join(CONFIG_DIR, config + '.py'))
+    cfg = load_config(config)
     for i, metric in enumerate(cfg.test_evaluator):
         if metric['type'] == 'DfMFusionWeightMetric':
             for split in ('val', 'test'):
@@ -228,9 +236,7 @@ def data_options(args: argparse.Namespace,
 
 
 def checkpoint_path(args: argparse.Namespace, config: str) -> str:
-    from mmengine.config import Config
-    iters = args.max_iters or Config.fromfile(
-        osp.join(CONFIG_DIR, config + '.py')).train_cfg.max_iters
+    iters = args.max_iters or load_config(config).train_cfg.max_iters
     return osp.join(args.work_dir, config, f'iter_{iters}.pth')
 
 
@@ -292,16 +298,20 @@ def evaluate(args: argparse.Namespace, rows: Dict[str,
         done = sorted(glob.glob(osp.join(out, '2*', '2*.json')))
         if not (done and osp.exists(command_file)
                 and osp.getmtime(done[-1]) > osp.getmtime(checkpoint)
-                and json.load(open(command_file)) == cmd):
+                and _read_json(command_file) == cmd):
             os.makedirs(out, exist_ok=True)
             proc = _run(cmd, osp.join(out, 'test.log'), args.threads)
             _wait({row: proc}, 'evaluation')
             with open(command_file, 'w') as f:
                 json.dump(cmd, f)
             done = sorted(glob.glob(osp.join(out, '2*', '2*.json')))
-        with open(done[-1]) as f:
-            metrics[row] = json.load(f)
+        metrics[row] = _read_json(done[-1])
     return metrics
+
+
+def _read_json(path: str):
+    with open(path) as f:
+        return json.load(f)
 
 
 def _fmt(value, digits: int = 2) -> str:
@@ -399,7 +409,7 @@ def pose_table(metrics: Dict[str, dict]) -> str:
 
 def report(args: argparse.Namespace, study: str, metrics: Dict[str, dict],
            seconds: float) -> str:
-    iters = args.max_iters or 240
+    iters = args.max_iters or load_config(STUDY).train_cfg.max_iters
     head = (f'## {study} (synthetic split {args.data_root}: '
             f'{RENDER_ARGS["num_train"]} train / {RENDER_ARGS["num_val"]} '
             f'val samples; {iters} iterations of batch 2 per model; '
