@@ -3,7 +3,8 @@
 # batch 2, the paper's optimizer and lr drop at 5/6 of the schedule
 # (24 epochs, lr 1e-3 -> 1e-4 at epoch 20).
 _base_ = [
-    './dfm_tiny_synthetic.py', '../_base_/datasets/synthetic-kitti-3class.py',
+    '../_base_/models/dfm_tiny_synthetic.py',
+    '../_base_/datasets/synthetic-kitti-3class.py',
     '../_base_/schedules/adamw-step-60e.py', '../_base_/default_runtime.py'
 ]
 custom_imports = dict(imports=['dfm'], allow_failed_imports=False)

@@ -15,7 +15,7 @@ from mmengine.registry import init_default_scope
 import dfm  # noqa: F401  (registers the DfM modules)
 
 REPO = Path(__file__).resolve().parents[2]
-TINY_CONFIG = REPO / 'configs' / 'dfm' / 'dfm_tiny_synthetic.py'
+TINY_CONFIG = REPO / 'configs' / '_base_' / 'models' / 'dfm_tiny_synthetic.py'
 CLASSES = ['Pedestrian', 'Cyclist', 'Car']
 FRAME_HW = (75, 248)
 #: KITTI P2 (training/calib/000008) scaled by 0.2 (half-pixel aligned)

@@ -20,7 +20,7 @@ from dfm.datasets.converters.kitti_io import read_label
 from dfm.geometry import relative_pose
 
 REPO = Path(__file__).resolve().parents[2]
-TINY_CONFIG = REPO / 'configs' / 'dfm' / 'dfm_tiny_synthetic.py'
+TINY_CONFIG = REPO / 'configs' / '_base_' / 'models' / 'dfm_tiny_synthetic.py'
 POSE_TXT = 'raw/2011_09_26_drive_0064_sync/pose.txt'
 CLASSES = ['Pedestrian', 'Cyclist', 'Car']
 #: random heads score ~0.01: keep every box, so the outputs have some

@@ -16,7 +16,7 @@ import dfm  # noqa: F401  (registers the DfM modules)
 from dfm.models.lifting import BEV2CAM, voxel_centers_cam
 
 TINY_CONFIG = (
-    Path(__file__).resolve().parents[3] / 'configs' / 'dfm' /
+    Path(__file__).resolve().parents[3] / 'configs' / '_base_' / 'models' /
     'dfm_tiny_synthetic.py')
 BEV_HW = (76, 72)  # tiny config: 0.8 m cells over y +-30.4, x [2, 59.6]
 CAR = 2

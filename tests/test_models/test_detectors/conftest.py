@@ -12,7 +12,7 @@ from mmengine.registry import init_default_scope
 import dfm  # noqa: F401  (registers the DfM modules)
 
 REPO = Path(__file__).resolve().parents[3]
-TINY_CONFIG = REPO / 'configs' / 'dfm' / 'dfm_tiny_synthetic.py'
+TINY_CONFIG = REPO / 'configs' / '_base_' / 'models' / 'dfm_tiny_synthetic.py'
 CROP_HEIGHT = 64  # images: 75x248 at scale 0.2, bottom-cropped and padded
 SYNTHETIC_SCALE = 0.2
 

@@ -1,7 +1,7 @@
 # A tiny DfM for tests and CPU runs on small synthetic KITTI-format data:
 # narrow backbone and neck, 16 coarse / 64 fine depth bins, 0.8 m BEV cells
 # (0.4 m in height), the paper's ranges and losses.
-_base_ = ['../_base_/models/dfm.py']
+_base_ = ['./dfm.py']
 
 num_coarse_bins = 16
 num_depth_bins = 64
