@@ -8,12 +8,12 @@ from mmcv.ops import box_iou_rotated
 from mmdet3d.registry import MODELS
 from shapely.geometry import Polygon
 
+from dfm.geometry.rotated_boxes import (rotated_box_corners,
+                                        rotated_intersection_2d,
+                                        rotated_iou_2d, rotated_iou_3d)
 from dfm.models.losses.rotated_iou import (DfMRotatedIoU3DLoss,
                                            diff_rotated_iou_2d,
-                                           diff_rotated_iou_3d,
-                                           rotated_box_corners,
-                                           rotated_intersection_2d,
-                                           rotated_iou_2d, rotated_iou_3d)
+                                           diff_rotated_iou_3d)
 
 
 def random_boxes(num, generator, spread=4.):

@@ -23,7 +23,7 @@ against that kernel run by numba's simulator on generic boxes): a row is
 ``(cx + a cos + b sin, cy - a sin + b cos)``, i.e. the box is rotated by
 ``-angle`` in the usual counter-clockwise sense ("clockwise when positive").
 ``mmcv.ops.box_iou_rotated`` (``clockwise=True``) and
-:func:`dfm.models.losses.rotated_iou.rotated_intersection_2d` rotate by
+:func:`dfm.geometry.rotated_boxes.rotated_intersection_2d` rotate by
 ``+angle``, so the angle is negated before calling the latter.
 ``mmcv.ops.box_iou_rotated`` itself is not used: its CPU version returns
 wrong overlaps for some nearly identical boxes (e.g. 1/3 instead of 1 for a
@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from mmengine.logging import print_log
 
-from dfm.models.losses.rotated_iou import rotated_intersection_2d
+from ..geometry import rotated_intersection_2d
 
 ROTATE_IOU_MODULE = 'mmdet3d.evaluation.functional.kitti_utils.rotate_iou'
 KITTI_UTILS_PACKAGE = 'mmdet3d.evaluation.functional.kitti_utils'
@@ -100,7 +100,7 @@ def rotate_iou_cpu_eval(boxes: Union[np.ndarray, torch.Tensor],
 
     Same inputs, outputs and criteria as the CUDA kernel. The intersection
     areas are exact polygon clipping in float64
-    (:func:`dfm.models.losses.rotated_iou.rotated_intersection_2d`),
+    (:func:`dfm.geometry.rotated_boxes.rotated_intersection_2d`),
     evaluated only for the pairs whose circumcircles touch.
 
     Args:

@@ -8,13 +8,17 @@ from .projection import (INVALID_GRID_VALUE, check_cam2img, grid_to_pixels,
                          sweep_grid, unproject_pixels, warp_grid)
 from .rigid import (check_rigid, relative_pose, rigid_inverse,
                     rotation_angle_deg)
+from .rotated_boxes import (check_box_pair, rotated_box_corners,
+                            rotated_intersection_2d, rotated_iou_2d,
+                            rotated_iou_3d)
 
 __all__ = [
     'INVALID_GRID_VALUE', 'INVALID_SCORE', 'PoseEstimationError',
-    'check_cam2img', 'check_rigid', 'depth_bin_centers',
+    'check_box_pair', 'check_cam2img', 'check_rigid', 'depth_bin_centers',
     'estimate_cur2prev_pnp', 'gray_feature_map', 'grid_to_pixels',
     'lidar_depth_map', 'ncc_plane_sweep', 'patch_std', 'pixel_transform',
     'pixels_to_grid', 'points_to_depth_map', 'project_points', 'relative_pose',
-    'rigid_inverse', 'rotation_angle_deg', 'sweep_grid', 'unproject_pixels',
-    'warp_grid'
+    'rigid_inverse', 'rotated_box_corners', 'rotated_intersection_2d',
+    'rotated_iou_2d', 'rotated_iou_3d', 'rotation_angle_deg', 'sweep_grid',
+    'unproject_pixels', 'warp_grid'
 ]

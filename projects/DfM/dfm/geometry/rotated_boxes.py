@@ -1,13 +1,13 @@
-"""Differentiable IoU of aligned pairs of rotated boxes, and a 3D IoU loss.
+"""Rotated boxes: corners, exact polygon intersection and IoU of aligned
+pairs, differentiable, in pure PyTorch for any device.
 
-mmcv's ``diff_iou_rotated_2d/3d`` (used by mmdet3d's ``RotatedIoU3DLoss``)
-sorts the polygon vertices with a CUDA-only kernel. The functions here are
-exact pure-PyTorch equivalents for any device: the intersection polygon is
-box 1 clipped by the four half-planes of box 2 (Sutherland-Hodgman),
-vectorized over the pairs with a padded vertex array and a validity mask, and
-its area is the shoelace sum. :func:`diff_rotated_iou_3d` and
-:class:`DfMRotatedIoU3DLoss` use mmcv's CUDA op for CUDA tensors and these
-functions otherwise.
+The intersection polygon is box 1 clipped by the four half-planes of box 2
+(Sutherland-Hodgman), vectorized over the pairs with a padded vertex array
+and a validity mask, and its area is the shoelace sum. These are exact
+equivalents of mmcv's ``diff_iou_rotated_2d/3d``, whose vertex sort is a
+CUDA-only kernel; ``dfm.models.losses.rotated_iou`` dispatches between the
+two for the IoU loss, and ``dfm.evaluation.cpu_rotate_iou`` uses
+:func:`rotated_intersection_2d` for the KITTI BEV overlaps.
 
 Box conventions (the same as ``mmcv.ops.diff_iou_rotated_2d/3d`` and
 ``mmcv.ops.box_iou_rotated`` with ``clockwise=True``):
@@ -21,17 +21,21 @@ Box conventions (the same as ``mmcv.ops.diff_iou_rotated_2d/3d`` and
   (pass ``boxes.gravity_center``-based tensors for mmdet3d's bottom-centre
   boxes).
 """
-from typing import Optional, Tuple
+from typing import Tuple
 
 import torch
-from mmcv.ops import diff_iou_rotated_2d, diff_iou_rotated_3d
-from mmdet3d.registry import MODELS
-from mmdet.models.losses.utils import weighted_loss
-from torch import Tensor, nn
+from torch import Tensor
 
 
-def _check_box_pair(boxes1: Tensor, boxes2: Tensor, dof: int) -> None:
-    """Shape and dtype checks shared by the 2D and 3D functions."""
+def check_box_pair(boxes1: Tensor, boxes2: Tensor, dof: int) -> None:
+    """Raise ``ValueError`` unless ``boxes1`` and ``boxes2`` are floating
+    point tensors of the same shape ``(..., dof)``.
+
+    Args:
+        boxes1: ``(..., dof)`` boxes.
+        boxes2: ``(..., dof)`` boxes, paired with ``boxes1`` element-wise.
+        dof: box parameters per box (5 in 2D, 7 in 3D).
+    """
     if not (isinstance(boxes1, Tensor) and isinstance(boxes2, Tensor)):
         raise ValueError('boxes1 and boxes2 must be torch.Tensor, got '
                          f'{type(boxes1).__name__} and '
@@ -157,7 +161,7 @@ def rotated_intersection_2d(boxes1: Tensor, boxes2: Tensor) -> Tensor:
     Returns:
         ``(...)`` intersection areas, in ``[0, min(area1, area2)]``.
     """
-    _check_box_pair(boxes1, boxes2, 5)
+    check_box_pair(boxes1, boxes2, 5)
     _check_box_values(boxes1, slice(2, 4), 'boxes1')
     _check_box_values(boxes2, slice(2, 4), 'boxes2')
     batch_shape = boxes1.shape[:-1]
@@ -234,7 +238,7 @@ def rotated_iou_3d(boxes1: Tensor, boxes2: Tensor) -> Tensor:
     Returns:
         ``(...)`` IoU in ``[0, 1]``.
     """
-    _check_box_pair(boxes1, boxes2, 7)
+    check_box_pair(boxes1, boxes2, 7)
     _check_box_values(boxes1, slice(3, 6), 'boxes1')
     _check_box_values(boxes2, slice(3, 6), 'boxes2')
     bev = [0, 1, 3, 4, 6]
@@ -247,117 +251,3 @@ def rotated_iou_3d(boxes1: Tensor, boxes2: Tensor) -> Tensor:
     volume1 = boxes1[..., 3] * boxes1[..., 4] * boxes1[..., 5]
     volume2 = boxes2[..., 3] * boxes2[..., 4] * boxes2[..., 5]
     return _safe_ratio(inter, volume1 + volume2 - inter)
-
-
-def diff_rotated_iou_2d(boxes1: Tensor, boxes2: Tensor) -> Tensor:
-    """Differentiable rotated 2D IoU on any device: mmcv's
-    ``diff_iou_rotated_2d`` CUDA op for CUDA tensors, :func:`rotated_iou_2d`
-    otherwise.
-
-    Args:
-        boxes1: ``(..., 5)`` boxes ``(x, y, w, h, angle)``.
-        boxes2: ``(..., 5)`` boxes.
-
-    Returns:
-        ``(...)`` IoU.
-    """
-    _check_box_pair(boxes1, boxes2, 5)
-    if boxes1.is_cuda and boxes1[..., 0].numel() > 0:
-        iou = diff_iou_rotated_2d(
-            boxes1.reshape(1, -1, 5), boxes2.reshape(1, -1, 5))
-        return iou.reshape(boxes1.shape[:-1])
-    return rotated_iou_2d(boxes1, boxes2)
-
-
-def diff_rotated_iou_3d(boxes1: Tensor, boxes2: Tensor) -> Tensor:
-    """Differentiable rotated 3D IoU on any device: mmcv's
-    ``diff_iou_rotated_3d`` CUDA op for CUDA tensors, :func:`rotated_iou_3d`
-    otherwise.
-
-    Args:
-        boxes1: ``(..., 7)`` boxes ``(x, y, z, x_size, y_size, z_size, yaw)``.
-        boxes2: ``(..., 7)`` boxes.
-
-    Returns:
-        ``(...)`` IoU.
-    """
-    _check_box_pair(boxes1, boxes2, 7)
-    if boxes1.is_cuda and boxes1[..., 0].numel() > 0:
-        iou = diff_iou_rotated_3d(
-            boxes1.reshape(1, -1, 7), boxes2.reshape(1, -1, 7))
-        return iou.reshape(boxes1.shape[:-1])
-    return rotated_iou_3d(boxes1, boxes2)
-
-
-@weighted_loss
-def dfm_rotated_iou_3d_loss(pred: Tensor, target: Tensor) -> Tensor:
-    """Element-wise ``1 - IoU`` of aligned rotated 3D boxes.
-
-    Args:
-        pred: ``(..., 7)`` predicted boxes.
-        target: ``(..., 7)`` target boxes.
-
-    Returns:
-        ``(...)`` loss before weighting and reduction.
-    """
-    return 1 - diff_rotated_iou_3d(pred, target)
-
-
-@MODELS.register_module()
-class DfMRotatedIoU3DLoss(nn.Module):
-    """``1 - IoU`` of rotated 3D boxes, on CPU and GPU.
-
-    Same interface and box convention as mmdet3d's ``RotatedIoU3DLoss``
-    (which is CUDA-only): boxes ``(x, y, z, x_size, y_size, z_size, yaw)``
-    with ``z`` the centre height.
-
-    Args:
-        reduction: ``'none'``, ``'sum'`` or ``'mean'``.
-        loss_weight: factor applied to the loss.
-    """
-
-    def __init__(self,
-                 reduction: str = 'mean',
-                 loss_weight: float = 1.0) -> None:
-        super().__init__()
-        if reduction not in ('none', 'sum', 'mean'):
-            raise ValueError("reduction must be 'none', 'sum' or 'mean', "
-                             f'got {reduction!r}')
-        self.reduction = reduction
-        self.loss_weight = loss_weight
-
-    def forward(self,
-                pred: Tensor,
-                target: Tensor,
-                weight: Optional[Tensor] = None,
-                avg_factor: Optional[float] = None,
-                reduction_override: Optional[str] = None,
-                **kwargs) -> Tensor:
-        """Weighted, reduced loss.
-
-        Args:
-            pred: ``(N, 7)`` predicted boxes.
-            target: ``(N, 7)`` target boxes.
-            weight: ``(N,)`` or ``(N, 7)`` weights (the latter averaged over
-                the last axis).
-            avg_factor: divisor of the summed loss for ``'mean'``.
-            reduction_override: overrides ``reduction`` for this call.
-
-        Returns:
-            The loss, a scalar unless the reduction is ``'none'``.
-        """
-        if reduction_override not in (None, 'none', 'mean', 'sum'):
-            raise ValueError("reduction_override must be None, 'none', "
-                             f"'mean' or 'sum', got {reduction_override!r}")
-        if weight is not None and not torch.any(weight > 0):
-            return pred.sum() * weight.sum()
-        reduction = reduction_override or self.reduction
-        if weight is not None and weight.dim() > 1:
-            weight = weight.mean(-1)
-        return self.loss_weight * dfm_rotated_iou_3d_loss(
-            pred,
-            target,
-            weight,
-            reduction=reduction,
-            avg_factor=avg_factor,
-            **kwargs)
