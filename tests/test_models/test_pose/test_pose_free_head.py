@@ -6,11 +6,10 @@ import torch
 import torch.nn.functional as F
 from mmdet3d.registry import MODELS
 
-from dfm.geometry import check_rigid
-from dfm.models.necks.temporal_cost_volume import TemporalCostVolume
+from dfm.geometry import (check_rigid, euler_to_matrix, matrix_to_euler,
+                          matrix_to_quaternion, pose_matrix)
+from dfm.models.cost_volume import TemporalCostVolume
 from dfm.models.pose.pose_head import PoseFreeHead
-from dfm.models.pose.rotation import (euler_to_matrix, matrix_to_euler,
-                                      matrix_to_quaternion, pose_matrix)
 
 CHANNELS, FEAT_HW = 16, (6, 10)
 IMG_HW = (24, 40)

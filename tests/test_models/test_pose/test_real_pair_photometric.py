@@ -27,10 +27,11 @@ import pytest
 import torch
 from scipy import ndimage
 
-from dfm.geometry import points_to_depth_map, rigid_inverse, rotation_angle_deg
+from dfm.geometry import (points_to_depth_map, pose_matrix,
+                          quaternion_to_matrix, rigid_inverse,
+                          rotation_angle_deg)
 from dfm.models.pose.photometric import photometric_loss
 from dfm.models.pose.pose_head import PoseFreeHead
-from dfm.models.pose.rotation import pose_matrix, quaternion_to_matrix
 
 
 def _resize_mat(scale_x: float, scale_y: float) -> np.ndarray:

@@ -6,15 +6,21 @@ from .pose_estimation import PoseEstimationError, estimate_cur2prev_pnp
 from .projection import (INVALID_GRID_VALUE, check_cam2img, grid_to_pixels,
                          pixel_transform, pixels_to_grid, project_points,
                          sweep_grid, unproject_pixels, warp_grid)
-from .rigid import (check_rigid, relative_pose, rigid_inverse,
-                    rotation_angle_deg)
+from .rigid import check_rigid, relative_pose, rigid_inverse
 from .rotated_boxes import (check_box_pair, rotated_box_corners,
                             rotated_intersection_2d, rotated_iou_2d,
                             rotated_iou_3d)
+from .rotation import (axis_angle_to_matrix, euler_to_matrix, matrix_to_euler,
+                       matrix_to_quaternion, normalize_quaternion, pose_matrix,
+                       quaternion_multiply, quaternion_to_matrix,
+                       rotation_angle_deg)
 
 __all__ = [
     'INVALID_GRID_VALUE', 'INVALID_SCORE', 'PoseEstimationError',
-    'check_box_pair', 'check_cam2img', 'check_rigid', 'depth_bin_centers',
+    'axis_angle_to_matrix', 'euler_to_matrix', 'matrix_to_euler',
+    'matrix_to_quaternion', 'normalize_quaternion', 'pose_matrix',
+    'quaternion_multiply', 'quaternion_to_matrix', 'check_box_pair',
+    'check_cam2img', 'check_rigid', 'depth_bin_centers',
     'estimate_cur2prev_pnp', 'gray_feature_map', 'grid_to_pixels',
     'lidar_depth_map', 'ncc_plane_sweep', 'patch_std', 'pixel_transform',
     'pixels_to_grid', 'points_to_depth_map', 'project_points', 'relative_pose',

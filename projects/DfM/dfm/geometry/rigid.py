@@ -86,11 +86,3 @@ def relative_pose(cam2global_cur: np.ndarray,
     cur = np.asarray(cam2global_cur, dtype=np.float64)
     prev = np.asarray(cam2global_prev, dtype=np.float64)
     return rigid_inverse(prev) @ cur
-
-
-def rotation_angle_deg(mat: np.ndarray) -> np.ndarray:
-    """Geodesic rotation angle (degrees) of the rotation part of
-    ``(..., 4, 4)`` or ``(..., 3, 3)`` matrices."""
-    rot = np.asarray(mat, dtype=np.float64)[..., :3, :3]
-    cos = (np.trace(rot, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))

@@ -21,6 +21,8 @@ import numpy as np
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
+from ...geometry import axis_angle_to_matrix
+
 __all__ = ['PerturbCur2Prev', 'random_rigid_error']
 
 
@@ -50,14 +52,8 @@ def random_rigid_error(rng: np.random.Generator, num: int, rotation_deg: float,
     """
     axis = _unit_vectors(rng, num)
     direction = _unit_vectors(rng, num)
-    angle = np.deg2rad(rotation_deg)
-    skew = np.zeros((num, 3, 3))
-    skew[:, 0, 1], skew[:, 0, 2] = -axis[:, 2], axis[:, 1]
-    skew[:, 1, 0], skew[:, 1, 2] = axis[:, 2], -axis[:, 0]
-    skew[:, 2, 0], skew[:, 2, 1] = -axis[:, 1], axis[:, 0]
     out = np.tile(np.eye(4), (num, 1, 1))
-    out[:, :3, :3] += np.sin(angle) * skew + (1 - np.cos(angle)) * (
-        skew @ skew)
+    out[:, :3, :3] = axis_angle_to_matrix(axis, np.deg2rad(rotation_deg))
     out[:, :3, 3] = translation * direction
     return out
 

@@ -61,11 +61,11 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
-from ...geometry import check_rigid
+from ...geometry import (check_rigid, euler_to_matrix, matrix_to_euler,
+                         matrix_to_quaternion, normalize_quaternion,
+                         pose_matrix, quaternion_multiply,
+                         quaternion_to_matrix)
 from .photometric import edge_aware_smoothness, photometric_loss
-from .rotation import (euler_to_matrix, matrix_to_euler, matrix_to_quaternion,
-                       normalize_quaternion, pose_matrix, quaternion_multiply,
-                       quaternion_to_matrix)
 
 _LOSS_POSE_KEYS = {'translation_weight', 'rotation_weight'}
 _LOSS_PHOTOMETRIC_KEYS = {

@@ -1,5 +1,5 @@
-"""Rotation parameterizations of the pose head: scipy as the reference,
-round trips, sign invariance, degenerate quaternions."""
+"""Rotation parameterizations (dfm.geometry.rotation): scipy as the
+reference, round trips, sign invariance, degenerate quaternions."""
 import math
 
 import numpy as np
@@ -7,11 +7,11 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from dfm.models.pose.rotation import (euler_to_matrix, matrix_to_euler,
-                                      matrix_to_quaternion,
-                                      normalize_quaternion, pose_matrix,
-                                      quaternion_multiply,
-                                      quaternion_to_matrix)
+from dfm.geometry.rotation import (axis_angle_to_matrix, euler_to_matrix,
+                                   matrix_to_euler, matrix_to_quaternion,
+                                   normalize_quaternion, pose_matrix,
+                                   quaternion_multiply, quaternion_to_matrix,
+                                   rotation_angle_deg)
 
 
 def _random_quaternions(num, seed=0):
@@ -118,3 +118,21 @@ def test_pose_matrix_and_bad_input():
         matrix_to_quaternion(torch.ones(3, 4))
     with pytest.raises(ValueError, match='angles'):
         euler_to_matrix(torch.ones(4))
+
+
+def test_axis_angle_to_matrix_matches_scipy():
+    rng = np.random.default_rng(0)
+    axis = rng.standard_normal((2, 5, 3))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    angle = rng.uniform(-math.pi, math.pi, (2, 5))
+    mats = axis_angle_to_matrix(axis, angle)
+    assert mats.shape == (2, 5, 3, 3) and mats.dtype == np.float64
+    expected = Rotation.from_rotvec(
+        (axis * angle[..., None]).reshape(-1, 3)).as_matrix()
+    np.testing.assert_allclose(mats.reshape(-1, 3, 3), expected, atol=1e-12)
+    np.testing.assert_allclose(
+        rotation_angle_deg(axis_angle_to_matrix(axis[0], 0.3)),
+        np.full(5, math.degrees(0.3)),
+        atol=1e-9)
+    with pytest.raises(ValueError, match='axis'):
+        axis_angle_to_matrix(np.ones(2), 0.1)

@@ -1,5 +1,7 @@
-"""Rotation parameterizations of the pose head, vectorized over any leading
-dimensions.
+"""Rotation parameterizations, vectorized over any leading dimensions: the
+pose head's quaternions and Euler angles (torch), and the axis-angle
+(Rodrigues) matrices and geodesic angles of the pose noise and the pose
+metrics (numpy, float64).
 
 Conventions:
 
@@ -11,12 +13,17 @@ Conventions:
   ``R = Rz(rz) @ Ry(ry) @ Rx(rx)`` (extrinsic x, then y, then z; scipy's
   ``Rotation.from_euler('xyz', ...)``). In the camera frame of
   ``docs/conventions.md`` (y down) the yaw of a driving car is ``ry``.
+- Axis-angle: a unit axis ``k`` and an angle ``theta`` in radians,
+  counter-clockwise about ``k`` (right-hand rule).
 
 Degenerate input: a quaternion whose squared norm is below ``eps**2`` (the
 network can output one) is read as the identity rotation. The fallback is a
 ``torch.where`` on a safe denominator, so the value is exact and the
 gradient is finite (zero through the degenerate samples).
 """
+from typing import Union
+
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -211,3 +218,43 @@ def pose_matrix(rotation: Tensor, translation: Tensor) -> Tensor:
                     dim=-1)
     bottom = top.new_tensor([0., 0., 0., 1.]).expand(*top.shape[:-2], 1, 4)
     return torch.cat([top, bottom], dim=-2)
+
+
+def axis_angle_to_matrix(axis: np.ndarray,
+                         angle: Union[float, np.ndarray]) -> np.ndarray:
+    """Rodrigues' formula ``R = I + sin(theta) K + (1 - cos(theta)) K^2``,
+    ``K`` the cross-product matrix of the axis, in float64.
+
+    Args:
+        axis: ``(..., 3)`` unit rotation axes.
+        angle: rotation angles in radians, a scalar or ``(...)`` broadcasting
+            with the leading dims of ``axis``.
+
+    Returns:
+        ``(..., 3, 3)`` float64 rotation matrices.
+    """
+    axis = np.asarray(axis, dtype=np.float64)
+    if axis.shape[-1:] != (3, ):
+        raise ValueError(
+            f'axis: expected a (..., 3) array, got shape {axis.shape}')
+    angle = np.asarray(angle, dtype=np.float64)[..., None, None]
+    skew = np.zeros(axis.shape + (3, ))
+    skew[..., 0, 1], skew[..., 0, 2] = -axis[..., 2], axis[..., 1]
+    skew[..., 1, 0], skew[..., 1, 2] = axis[..., 2], -axis[..., 0]
+    skew[..., 2, 0], skew[..., 2, 1] = -axis[..., 1], axis[..., 0]
+    return np.eye(3) + (
+        np.sin(angle) * skew + (1 - np.cos(angle)) * (skew @ skew))
+
+
+def rotation_angle_deg(mat: np.ndarray) -> np.ndarray:
+    """Geodesic rotation angle of the rotation part of matrices.
+
+    Args:
+        mat: ``(..., 4, 4)`` or ``(..., 3, 3)`` matrices.
+
+    Returns:
+        ``(...)`` float64 angles in degrees, in ``[0, 180]``.
+    """
+    rot = np.asarray(mat, dtype=np.float64)[..., :3, :3]
+    cos = (np.trace(rot, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
