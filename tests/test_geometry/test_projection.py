@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from dfm.geometry import (INVALID_GRID_VALUE, check_cam2img, grid_to_pixels,
-                          pixel_transform, pixels_to_grid, project_points,
-                          projection, sweep_grid, unproject_pixels, warp_grid)
+from dfm.geometry import (INVALID_GRID_VALUE, check_cam2img, check_rigid,
+                          grid_to_pixels, pixel_transform, pixels_to_grid,
+                          project_points, projection, sweep_grid,
+                          unproject_pixels, warp_grid)
 from dfm.geometry.projection import sweep_grid_planar
 
 # KITTI P2 of training sample 000008 (calib in the shared sample's infos):
@@ -347,20 +348,33 @@ def _bad_last_row():
 ])
 def test_bad_cam2img_raises(cam2img, message):
     with pytest.raises(ValueError, match=message):
+        check_cam2img(cam2img)
+
+
+@pytest.mark.parametrize('cam2img, message', [
+    (torch.eye(3, dtype=torch.float64), r'\(\.\.\., 4, 4\)'),
+    (np.eye(4), 'torch.Tensor'),
+])
+def test_pixel_transform_checks_shapes(cam2img, message):
+    with pytest.raises(ValueError, match=message):
         pixel_transform(cam2img, P2, EYE)
     with pytest.raises(ValueError, match=message):
         pixel_transform(P2, cam2img, EYE)
+    with pytest.raises(ValueError, match=message):
+        pixel_transform(P2, P2, cam2img)
 
 
 def test_bad_pose_and_arguments_raise():
     scaled = EYE.clone()
     scaled[0, 0] = 1.1
     with pytest.raises(ValueError, match='cur2prev.*orthonormal'):
-        pixel_transform(P2, P2, scaled)
+        check_rigid(scaled, 'cur2prev')
     non_finite = EYE.clone()
     non_finite[0, 3] = float('inf')
     with pytest.raises(ValueError, match='cur2prev: contains non-finite'):
-        pixel_transform(P2, P2, non_finite)
+        check_rigid(non_finite, 'cur2prev')
+    # values are validated once at the edge, not on every call
+    assert pixel_transform(P2, P2, scaled).shape == (4, 4)
     with pytest.raises(ValueError, match='same number of dimensions'):
         pixel_transform(
             P2.expand(2, 4, 4), P2.expand(2, 2, 4, 4), EYE.expand(2, 2, 4, 4))

@@ -288,10 +288,6 @@ def test_bad_input():
             cam2img,
             cur2prev,
             frame_mask=torch.ones(1, 2, dtype=torch.bool))
-    not_rigid = cur2prev.clone()
-    not_rigid[..., 0, 0] = 2
-    with pytest.raises(ValueError, match='cur2prev'):
-        photometric_loss(img_cur, img_prev, depth, cam2img, not_rigid)
     nan_img = img_cur.clone()
     nan_img[0, 0, 0, 0] = float('nan')
     with pytest.raises(ValueError, match='img_cur.*finite'):

@@ -21,7 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .projection import pixel_transform, sweep_grid
+from .projection import check_cam2img, pixel_transform, sweep_grid
+from .rigid import check_rigid
 
 ArrayLike = Union[np.ndarray, Tensor]
 
@@ -178,10 +179,13 @@ def ncc_plane_sweep(img_cur: ArrayLike,
     if depths.dim() != 1 or len(depths) == 0:
         raise ValueError('depths: expected a non-empty (D,) array, got shape '
                          f'{tuple(depths.shape)}')
-    cur2prev_img = pixel_transform(
-        _as_mat4(cam2img_cur, 'cam2img_cur'),
-        _as_mat4(cam2img_prev, 'cam2img_prev'), _as_mat4(cur2prev, 'cur2prev'),
-        stride)
+    cam2img_cur = _as_mat4(cam2img_cur, 'cam2img_cur')
+    cam2img_prev = _as_mat4(cam2img_prev, 'cam2img_prev')
+    cur2prev = _as_mat4(cur2prev, 'cur2prev')
+    check_cam2img(cam2img_cur, 'cam2img_cur')
+    check_cam2img(cam2img_prev, 'cam2img_prev')
+    check_rigid(cur2prev, 'cur2prev')
+    cur2prev_img = pixel_transform(cam2img_cur, cam2img_prev, cur2prev, stride)
     feat_cur = gray_feature_map(_gray(img_cur, 'img_cur'), stride)
     feat_prev = gray_feature_map(_gray(img_prev, 'img_prev'), stride)
     if min(feat_prev.shape) < 2:

@@ -17,8 +17,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .rigid import check_rigid
-
 #: Grid value of invalid samples: at least 1.5 pixels outside the source for
 #: any source size >= 2, so ``F.grid_sample`` (zero padding) returns exactly 0.
 INVALID_GRID_VALUE = -4.0
@@ -30,13 +28,19 @@ INVALID_GRID_VALUE = -4.0
 _BORDER_TOL = 1e-7
 
 
-def _check_mat4(mat: Tensor, name: str) -> None:
+def _check_mat4_shape(mat: Tensor, name: str) -> None:
+    """Type and shape checks of ``(..., 4, 4)`` tensors (no device sync)."""
     if not isinstance(mat, Tensor):
         raise ValueError(f'{name}: expected a torch.Tensor, got '
                          f'{type(mat).__name__}')
     if mat.dim() < 2 or tuple(mat.shape[-2:]) != (4, 4):
         raise ValueError(f'{name}: expected shape (..., 4, 4), got '
                          f'{tuple(mat.shape)}')
+
+
+def _check_mat4(mat: Tensor, name: str) -> None:
+    """:func:`_check_mat4_shape` and finite values."""
+    _check_mat4_shape(mat, name)
     if not torch.isfinite(mat).all():
         raise ValueError(f'{name}: contains non-finite values')
 
@@ -52,6 +56,9 @@ def check_cam2img(cam2img: Tensor, name: str = 'cam2img') -> None:
     """Raise ``ValueError`` unless ``cam2img`` is a (batch of) finite,
     invertible 4x4 pinhole projection(s) with nonzero focal lengths and last
     row ``[0, 0, 0, 1]``.
+
+    Validation at the edge: call it once where the matrices enter (a batch,
+    a public entry point); :func:`pixel_transform` only checks shapes.
 
     Args:
         cam2img: ``(..., 4, 4)`` tensor.
@@ -84,6 +91,10 @@ def pixel_transform(cam2img_cur: Tensor,
     stride-``s`` feature grid and ``d`` the depth (third coordinate of
     ``cam2img @ X``). Composed in float64 with a linear solve for the inverse.
 
+    Only the shapes are checked here (this runs on every forward): validate
+    the matrices once where they enter, with :func:`check_cam2img` and
+    :func:`~dfm.geometry.check_rigid`.
+
     The inputs broadcast over leading dimensions, but must have the same
     number of them: pass ``cam2img_cur[:, None]`` ``(B, 1, 4, 4)`` together
     with ``cam2img_prev`` / ``cur2prev`` ``(B, N, 4, 4)`` (a ``(B, 4, 4)``
@@ -99,9 +110,9 @@ def pixel_transform(cam2img_cur: Tensor,
     Returns:
         ``(..., 4, 4)`` float64 tensor.
     """
-    _check_mat4(cam2img_cur, 'cam2img_cur')
-    _check_mat4(cam2img_prev, 'cam2img_prev')
-    _check_mat4(cur2prev, 'cur2prev')
+    _check_mat4_shape(cam2img_cur, 'cam2img_cur')
+    _check_mat4_shape(cam2img_prev, 'cam2img_prev')
+    _check_mat4_shape(cur2prev, 'cur2prev')
     if not cam2img_cur.dim() == cam2img_prev.dim() == cur2prev.dim():
         raise ValueError(
             'cam2img_cur, cam2img_prev and cur2prev must have the same number '
@@ -118,9 +129,6 @@ def pixel_transform(cam2img_cur: Tensor,
             f'{tuple(cur2prev.shape)}') from err
     if int(stride) != stride or stride < 1:
         raise ValueError(f'stride must be a positive integer, got {stride}')
-    check_cam2img(cam2img_cur, 'cam2img_cur')
-    check_cam2img(cam2img_prev, 'cam2img_prev')
-    check_rigid(cur2prev, 'cur2prev')
     k_cur = cam2img_cur.double()
     feat2img = torch.diag(
         k_cur.new_tensor([float(stride), float(stride), 1., 1.]))
