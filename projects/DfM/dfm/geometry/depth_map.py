@@ -1,11 +1,15 @@
 """Sparse depth maps from points (LiDAR), z-buffered.
 
 Depth is the third coordinate of ``cam2img @ X`` and pixel centres are at
-integer coordinates (``docs/conventions.md``).
+integer coordinates (``docs/conventions.md``); the points are projected by
+:func:`dfm.geometry.project_points`.
 """
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
+import torch
+
+from .projection import project_points
 
 
 def _in_image(uv: np.ndarray, img_shape: Tuple[int, int]) -> np.ndarray:
@@ -52,12 +56,13 @@ def points_to_depth_map(
     if lidar2img.shape != (4, 4):
         raise ValueError(f'lidar2img: expected (4, 4), got {lidar2img.shape}')
     height, width = int(img_shape[0]), int(img_shape[1])
-    xyz = points[:, :3].astype(np.float64)
-    proj = xyz @ lidar2img[:3, :3].T + lidar2img[:3, 3]
-    depth = proj[:, 2]
+    uv, depth = project_points(
+        torch.from_numpy(points[:, :3].astype(np.float64)),
+        torch.tensor(lidar2img),
+        eps=0.)
+    uv, depth = uv.numpy(), depth.numpy()
     front = depth > min_depth
-    uv = proj[front, :2] / depth[front, None]
-    depth = depth[front]
+    uv, depth = uv[front], depth[front]
     inside = _in_image(uv, (height, width))
     if img_aug_mat is not None and ori_shape is not None:
         aug2ori = np.linalg.inv(np.asarray(img_aug_mat, dtype=np.float64))
