@@ -15,9 +15,9 @@ from scipy.spatial.transform import Rotation
 
 from dfm.datasets.transforms.augmentation import (
     MultiFrameBottomCrop, MultiFramePad, MultiFramePhotoMetricDistortion,
-    MultiFrameRandomFlip, MultiFrameRandomResize, crop_matrix, flip_matrix,
-    resize_matrix)
-from dfm.geometry import (pixel_transform, project_points, relative_pose,
+    MultiFrameRandomFlip, MultiFrameRandomResize)
+from dfm.geometry import (crop_matrix, flip_matrix, pixel_transform,
+                          project_points, relative_pose, resize_matrix,
                           unproject_pixels)
 
 HEIGHT, WIDTH = 375, 1242

@@ -1,5 +1,7 @@
 from .depth_bins import depth_bin_centers
 from .depth_map import lidar_depth_map, points_to_depth_map
+from .image_transform import (MIRROR_X, crop_matrix, flip_matrix,
+                              lift_pixel_matrix, resize_matrix)
 from .plane_sweep import (INVALID_SCORE, gray_feature_map, ncc_plane_sweep,
                           patch_std)
 from .pose_estimation import PoseEstimationError, estimate_cur2prev_pnp
@@ -16,15 +18,16 @@ from .rotation import (axis_angle_to_matrix, euler_to_matrix, matrix_to_euler,
                        rotation_angle_deg)
 
 __all__ = [
-    'INVALID_GRID_VALUE', 'INVALID_SCORE', 'PoseEstimationError',
-    'axis_angle_to_matrix', 'euler_to_matrix', 'matrix_to_euler',
-    'matrix_to_quaternion', 'normalize_quaternion', 'pose_matrix',
-    'quaternion_multiply', 'quaternion_to_matrix', 'check_box_pair',
-    'check_cam2img', 'check_rigid', 'depth_bin_centers',
-    'estimate_cur2prev_pnp', 'gray_feature_map', 'grid_to_pixels',
-    'lidar_depth_map', 'ncc_plane_sweep', 'patch_std', 'pixel_transform',
-    'pixels_to_grid', 'points_to_depth_map', 'project_points', 'relative_pose',
-    'rigid_inverse', 'rotated_box_corners', 'rotated_intersection_2d',
-    'rotated_iou_2d', 'rotated_iou_3d', 'rotation_angle_deg', 'sweep_grid',
-    'unproject_pixels', 'warp_grid'
+    'INVALID_GRID_VALUE', 'INVALID_SCORE', 'MIRROR_X', 'PoseEstimationError',
+    'axis_angle_to_matrix', 'check_box_pair', 'check_cam2img', 'check_rigid',
+    'crop_matrix', 'depth_bin_centers', 'estimate_cur2prev_pnp',
+    'euler_to_matrix', 'flip_matrix', 'gray_feature_map', 'grid_to_pixels',
+    'lidar_depth_map', 'lift_pixel_matrix', 'matrix_to_euler',
+    'matrix_to_quaternion', 'ncc_plane_sweep', 'normalize_quaternion',
+    'patch_std', 'pixel_transform', 'pixels_to_grid', 'points_to_depth_map',
+    'pose_matrix', 'project_points', 'quaternion_multiply',
+    'quaternion_to_matrix', 'relative_pose', 'resize_matrix', 'rigid_inverse',
+    'rotated_box_corners', 'rotated_intersection_2d', 'rotated_iou_2d',
+    'rotated_iou_3d', 'rotation_angle_deg', 'sweep_grid', 'unproject_pixels',
+    'warp_grid'
 ]

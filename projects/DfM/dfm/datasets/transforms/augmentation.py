@@ -3,9 +3,10 @@
 The same random flip, resize, crop and padding is applied to the current
 frame and to every preceding frame of a sample; photometric distortion is
 drawn independently per frame. Every geometric transform is a 3x3 pixel
-matrix ``A`` (original pixel -> augmented pixel) following the pixel
-convention of ``projects/DfM/docs/conventions.md`` (pixel centres at integer
-coordinates, the image spans ``[-0.5, W - 0.5]``):
+matrix ``A`` (original pixel -> augmented pixel, built by
+``dfm.geometry.image_transform``) following the pixel convention of
+``projects/DfM/docs/conventions.md`` (pixel centres at integer coordinates,
+the image spans ``[-0.5, W - 0.5]``):
 
 - flip: ``u' = W - 1 - u``,
 - resize ``(H, W) -> (H', W')`` (``mmcv.imresize``, cv2 bilinear, half-pixel
@@ -60,14 +61,17 @@ from mmcv.transforms.utils import cache_randomness
 from mmdet3d.registry import TRANSFORMS
 from mmdet3d.structures import CameraInstance3DBoxes, LiDARInstance3DBoxes
 
+from ...geometry.image_transform import (MIRROR_X, crop_matrix, flip_matrix,
+                                         lift_pixel_matrix, resize_matrix)
+
+# the pixel matrices stay importable from dfm.datasets.transforms (where
+# dfm.visualization and the tests of dfm.apis import them) until those import
+# them from dfm.geometry
 __all__ = [
     'MIRROR_X', 'crop_matrix', 'flip_matrix', 'lift_pixel_matrix',
     'resize_matrix', 'MultiFrameRandomFlip', 'MultiFrameRandomResize',
     'MultiFrameBottomCrop', 'MultiFramePad', 'MultiFramePhotoMetricDistortion'
 ]
-
-#: The world mirror that represents a horizontal image flip in ``cam``.
-MIRROR_X = np.diag([-1., 1., 1., 1.])
 
 #: Per-instance annotation keys, filtered together when instances are dropped.
 INSTANCE_KEYS = ('gt_bboxes', 'gt_bboxes_labels', 'gt_ignore_flags',
@@ -76,55 +80,6 @@ INSTANCE_KEYS = ('gt_bboxes', 'gt_bboxes_labels', 'gt_ignore_flags',
 
 #: Keys computed after augmentation; they must not exist before it.
 _POST_AUG_KEYS = ('depth_map', 'fg_mask')
-
-
-def flip_matrix(width: int) -> np.ndarray:
-    """Pixel matrix of a horizontal flip of a ``width``-wide image,
-    ``u' = W - 1 - u``.
-
-    Returns:
-        ``(3, 3)`` float64 matrix acting on ``(u, v, 1)``.
-    """
-    return np.array([[-1., 0., width - 1.], [0., 1., 0.], [0., 0., 1.]])
-
-
-def resize_matrix(src_hw: Tuple[int, int], dst_hw: Tuple[int,
-                                                         int]) -> np.ndarray:
-    """Pixel matrix of a half-pixel aligned (cv2 bilinear) resize from
-    ``src_hw`` to ``dst_hw``, ``u' = (u + 0.5) * W'/W - 0.5``.
-
-    Returns:
-        ``(3, 3)`` float64 matrix acting on ``(u, v, 1)``.
-    """
-    scale_x = dst_hw[1] / src_hw[1]
-    scale_y = dst_hw[0] / src_hw[0]
-    return np.array([[scale_x, 0., 0.5 * (scale_x - 1.)],
-                     [0., scale_y, 0.5 * (scale_y - 1.)], [0., 0., 1.]])
-
-
-def crop_matrix(x0: int, y0: int) -> np.ndarray:
-    """Pixel matrix of a crop whose top-left kept pixel is ``(x0, y0)``,
-    ``u' = u - x0``, ``v' = v - y0``.
-
-    Returns:
-        ``(3, 3)`` float64 matrix acting on ``(u, v, 1)``.
-    """
-    return np.array([[1., 0., -float(x0)], [0., 1., -float(y0)], [0., 0., 1.]])
-
-
-def lift_pixel_matrix(mat: np.ndarray) -> np.ndarray:
-    """Lift a 3x3 pixel matrix to the 4x4 matrix acting on the homogeneous
-    pixels ``(u*d, v*d, d, 1)`` produced by ``cam2img``.
-
-    Args:
-        mat: ``(3, 3)`` affine pixel matrix (last row ``[0, 0, 1]``).
-
-    Returns:
-        ``(4, 4)`` float64 matrix.
-    """
-    lifted = np.eye(4)
-    lifted[:3, :3] = mat
-    return lifted
 
 
 def _check_frames(results: dict) -> Tuple[int, Tuple[int, int]]:
