@@ -220,7 +220,7 @@ def test_value_noise_is_deterministic_smooth_and_seeded():
 
 def test_max_object_depth_bounds_object_placement():
     from dfm.synthetic import kitti_calib
-    from dfm.synthetic.scene import SceneConfig, sample_scene
+    from dfm.synthetic.scene_sampling import SceneConfig, sample_scene
     calib = kitti_calib(0.5)
 
     def depths(max_depth):

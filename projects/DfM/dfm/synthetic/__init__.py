@@ -14,7 +14,8 @@ from .generate import (GenerationSummary, SyntheticConfig, SyntheticSample,
                        sample_rng, write_sample)
 from .labels import KittiObjectLabel, lidar_scan_pixels
 from .render import FrameRender, project_box_extents, render_frame
-from .scene import CLASS_NAMES, Scene, SceneConfig, SceneObject, sample_scene
+from .scene import CLASS_NAMES, Scene, SceneObject
+from .scene_sampling import SceneConfig, sample_scene
 
 __all__ = [
     'CLASS_NAMES', 'FrameRender', 'GenerationSummary', 'KITTI_IMAGE_HW',

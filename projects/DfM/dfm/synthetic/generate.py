@@ -35,7 +35,8 @@ from ..geometry import rigid_inverse
 from .calib import kitti_calib
 from .labels import KittiObjectLabel, make_labels, sample_lidar
 from .render import FrameRender, pixel_rays, render_frame
-from .scene import Scene, SceneConfig, sample_scene
+from .scene import Scene
+from .scene_sampling import SceneConfig, sample_scene
 from .writer import (write_calib, write_image, write_image_sets, write_labels,
                      write_mapping, write_poses, write_velodyne)
 
