@@ -13,9 +13,12 @@ from mmdet3d.registry import TRANSFORMS
 from mmdet3d.structures import CameraInstance3DBoxes, LiDARInstance3DBoxes
 from scipy.spatial.transform import Rotation
 
-from dfm.datasets.transforms.augmentation import (
-    MultiFrameBottomCrop, MultiFramePad, MultiFramePhotoMetricDistortion,
-    MultiFrameRandomFlip, MultiFrameRandomResize)
+from dfm.datasets.transforms.augmentation import (MultiFrameBottomCrop,
+                                                  MultiFramePad,
+                                                  MultiFrameRandomFlip,
+                                                  MultiFrameRandomResize)
+from dfm.datasets.transforms.photometric_distortion import \
+    MultiFramePhotoMetricDistortion
 from dfm.geometry import (crop_matrix, flip_matrix, pixel_transform,
                           project_points, relative_pose, resize_matrix,
                           unproject_pixels)

@@ -9,7 +9,7 @@ a random rigid error of fixed magnitude, ``cur2prev <- noise @ cur2prev``:
 a rotation of ``rotation_deg`` about a uniformly random axis and a
 translation of ``translation`` metres in a uniformly random direction. The
 exact pose is kept as ``cur2prev_exact`` (a flip mirrors both, see
-``augmentation.py``), so a metric or a loss can compare against it.
+``frame_geometry.py``), so a metric or a loss can compare against it.
 
 Frames with ``pose_valid=False`` (identity placeholders) and
 ``static_camera`` samples (the current image standing in for the preceding
