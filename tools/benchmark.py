@@ -20,11 +20,11 @@ Every measurement runs in a fresh subprocess, so its peak memory is its own.
   after ``--warmup``), per stage, from forward hooks on the detector's
   sub-modules and wrappers of its methods set from outside (the detector is
   not changed): ``backbone`` (backbone + neck on all frames), ``cost
-  volume`` (warping the preceding features to every depth,
-  ``DfMDetector._stereo_warp``), ``3D aggregation`` (dual-path 3D
-  aggregation, fusion, depth head), ``lifting`` (the semantic x depth
-  volume and its sampling into the voxel grid), ``BEV + head``
-  (``voxel_to_bev``, BEV hourglass, anchor head), ``post-processing``
+  volume`` (warping the preceding features to every depth and averaging
+  the valid frames, ``TemporalCostVolume.warp``), ``3D aggregation``
+  (dual-path 3D aggregation, fusion, depth head), ``lifting`` (the
+  semantic x depth volume and its sampling into the voxel grid), ``BEV +
+  head`` (``voxel_to_bev``, BEV hourglass, anchor head), ``post-processing``
   (NMS, the depth map, the fusion weight map) and ``other`` (the rest:
   input normalization, geometry).
 - Training (``DfMDetector.loss``, backward, AdamW step with the config's
@@ -191,10 +191,7 @@ class StageProfiler:
         if model.cost_volume is not None:
             # the warp and the average over the preceding frames; the
             # volumes are consumed in factored form, never materialized
-            if hasattr(model, '_stereo_warp'):
-                self._wrap(model, '_stereo_warp', 'cost volume')
-            else:
-                self._wrap(model.cost_volume, 'warp_frames', 'cost volume')
+            self._wrap(model.cost_volume, 'warp', 'cost volume')
         model.aggregation.register_forward_pre_hook(pre('3D aggregation'))
         model.depth_head.register_forward_hook(
             post('3D aggregation', then='lifting'))

@@ -39,7 +39,7 @@ import torch.nn.functional as F
 
 from dfm.geometry import pixel_transform, sweep_grid
 from dfm.geometry.projection import sweep_grid_planar
-from dfm.models.necks import SplitConv3d, TemporalCostVolume
+from dfm.models.cost_volume import SplitConv3d, TemporalCostVolume
 
 CHANNELS, HEIGHT, WIDTH, STRIDE = 32, 80, 312, 4
 DEPTH_CFG = dict(min=2.0, max=59.6, num_bins=72)

@@ -5,23 +5,10 @@
 # was written). lr stays 1e-3 (--auto-scale-lr scales it to batch 1).
 _base_ = ['./dfm_r34_8xb1-60e_kitti-3class.py']
 
-num_coarse_bins = 48
-num_depth_bins = 192
-voxel_size = [0.4, 0.4, 0.4]
-
 model = dict(
+    depth_bins=dict(num_coarse_bins=48, num_fine_bins=192),
     neck=dict(pyramid_cfg=None),
-    cost_volume=dict(depth_cfg=dict(num_bins=num_coarse_bins)),
-    aggregation=dict(
-        mono_path=dict(num_bins=num_coarse_bins),
-        stereo_path=dict(num_bins=num_coarse_bins)),
-    fusion=dict(num_bins=num_coarse_bins),
-    depth_head=dict(
-        num_coarse_bins=num_coarse_bins,
-        num_bins=num_depth_bins,
-        loss_depth=dict(num_bins=num_depth_bins)),
-    voxel_lifting=dict(voxel_size=voxel_size),
-    # 10 height cells of 0.4 m: 32 x 10 / 2 BEV channels
+    voxel_lifting=dict(voxel_size=[0.4, 0.4, 0.4]),
+    # 10 height cells of 0.4 m
     voxel_to_bev=dict(num_height=10),
-    bev_backbone=dict(in_channels=160),
     aux_2d_head=None)

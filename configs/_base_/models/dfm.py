@@ -4,10 +4,9 @@
 custom_imports = dict(imports=['dfm'], allow_failed_imports=False)
 
 class_names = ['Pedestrian', 'Cyclist', 'Car']
-# depth: 288 bins of 0.2 m over [2, 59.6]; the volumes use 288 / 4 = 72
+# depth: 288 bins of 0.2 m over [2, 59.6]; the volumes use 288 / 4 = 72 at
+# stride 4 (model.depth_bins, handed by the detector to every part)
 depth_range = (2.0, 59.6)
-num_coarse_bins = 72
-num_depth_bins = 288
 # BEV frame: depth (x) [2, 59.6], width (y) +-30.4, height (z) cam y [-1, 3]
 point_cloud_range = [2.0, -30.4, -3.0, 59.6, 30.4, 1.0]
 voxel_size = [0.2, 0.2, 0.2]
@@ -23,6 +22,12 @@ backbone_norm_cfg = dict(type='BN', requires_grad=True)
 
 model = dict(
     type='DfMDetector',
+    depth_bins=dict(
+        min=depth_range[0],
+        max=depth_range[1],
+        num_coarse_bins=72,
+        num_fine_bins=288,
+        stride=4),
     data_preprocessor=dict(
         type='Det3DDataPreprocessor',
         mean=[123.675, 116.28, 103.53],
@@ -53,16 +58,11 @@ model = dict(
             start_level=0,
             add_extra_convs='on_output'),
         norm_cfg=norm_cfg),
-    cost_volume=dict(
-        type='TemporalCostVolume',
-        depth_cfg=dict(
-            min=depth_range[0], max=depth_range[1], num_bins=num_coarse_bins),
-        stride=4),
+    cost_volume=dict(type='TemporalCostVolume'),
     aggregation=dict(
         type='DfMDualPathAggregation',
         mono_path=dict(
             in_channels=32,
-            num_bins=num_coarse_bins,
             mid_channels=32,
             out_channels=32,
             const_channels=32,
@@ -70,29 +70,18 @@ model = dict(
             norm_cfg=norm_cfg_3d),
         stereo_path=dict(
             in_channels=64,
-            num_bins=num_coarse_bins,
             mid_channels=32,
             out_channels=32,
             const_channels=32,
             norm_cfg=norm_cfg_3d)),
     fusion=dict(
-        type='MonoStereoFusion',
-        in_channels=32,
-        num_bins=num_coarse_bins,
-        fusion_type='point_wise',
-        mode='fused'),
+        type='MonoStereoFusion', fusion_type='point_wise', mode='fused'),
     depth_head=dict(
         type='DfMDepthHead',
         in_channels=32,
-        depth_range=depth_range,
-        num_coarse_bins=num_coarse_bins,
-        num_bins=num_depth_bins,
-        feat_stride=4,
         out_stride=1,
         loss_depth=dict(
             type='DfMDepthLoss',
-            depth_range=depth_range,
-            num_bins=num_depth_bins,
             gamma=2.0,
             fg_weight=5.0,
             bg_weight=1.0,
@@ -100,23 +89,19 @@ model = dict(
     voxel_lifting=dict(
         type='StereoVolumeToVoxel',
         point_cloud_range=point_cloud_range,
-        voxel_size=voxel_size,
-        depth_range=depth_range,
-        stride=4),
-    # 32 (semantic x depth) + 32 (stereo feature) channels; 20 height cells
+        voxel_size=voxel_size),
+    # in: 32 (semantic x depth) + 32 (stereo feature) channels, derived by
+    # the detector; 20 height cells
     voxel_to_bev=dict(
         type='VoxelToBEV',
-        in_channels=64,
         mid_channels=32,
         num_height=20,
         height_stride=2,
         norm_cfg=norm_cfg_3d),
-    bev_backbone=dict(
-        type='BEVHourglass', in_channels=320, channels=64, norm_cfg=norm_cfg),
+    bev_backbone=dict(type='BEVHourglass', channels=64, norm_cfg=norm_cfg),
     bbox_head=dict(
         type='DfMAnchor3DHead',
         num_classes=3,
-        in_channels=64,
         feat_channels=64,
         stacked_convs=2,
         pred_kernel_size=3,
@@ -144,7 +129,7 @@ model = dict(
             type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=0.2),
         loss_iou=dict(type='DfMRotatedIoU3DLoss', loss_weight=1.0)),
     aux_2d_head=dict(
-        type='mmdet.ATSSHead',
+        type='DfMATSSHead',
         num_classes=3,
         in_channels=64,
         feat_channels=64,

@@ -3,12 +3,11 @@
 # (0.4 m in height), the paper's ranges and losses.
 _base_ = ['./dfm.py']
 
-num_coarse_bins = 16
-num_depth_bins = 64
 voxel_size = [0.8, 0.8, 0.4]
 norm_cfg = dict(type='GN', num_groups=4, requires_grad=True)
 
 model = dict(
+    depth_bins=dict(num_coarse_bins=16, num_fine_bins=64),
     backbone=dict(
         depth=18, stage_channels=(16, 32, 32, 32), norm_cfg=norm_cfg),
     neck=dict(
@@ -19,34 +18,25 @@ model = dict(
         sem_channels=(16, 8),
         pyramid_cfg=dict(out_channels=16),
         norm_cfg=norm_cfg),
-    cost_volume=dict(depth_cfg=dict(num_bins=num_coarse_bins)),
     aggregation=dict(
         mono_path=dict(
             in_channels=8,
-            num_bins=num_coarse_bins,
             mid_channels=8,
             out_channels=8,
             const_channels=8,
             norm_cfg=norm_cfg),
         stereo_path=dict(
             in_channels=16,
-            num_bins=num_coarse_bins,
             mid_channels=8,
             out_channels=8,
             const_channels=8,
             norm_cfg=norm_cfg)),
-    fusion=dict(in_channels=8, num_bins=num_coarse_bins),
-    depth_head=dict(
-        in_channels=8,
-        num_coarse_bins=num_coarse_bins,
-        num_bins=num_depth_bins,
-        loss_depth=dict(num_bins=num_depth_bins)),
+    depth_head=dict(in_channels=8),
     voxel_lifting=dict(voxel_size=voxel_size),
-    # 8 (semantic x depth) + 8 (stereo feature) channels; 10 height cells
-    voxel_to_bev=dict(
-        in_channels=16, mid_channels=8, num_height=10, norm_cfg=norm_cfg),
-    bev_backbone=dict(in_channels=40, channels=16, norm_cfg=norm_cfg),
-    bbox_head=dict(in_channels=16, feat_channels=16, norm_cfg=norm_cfg),
+    # 10 height cells
+    voxel_to_bev=dict(mid_channels=8, num_height=10, norm_cfg=norm_cfg),
+    bev_backbone=dict(channels=16, norm_cfg=norm_cfg),
+    bbox_head=dict(feat_channels=16, norm_cfg=norm_cfg),
     aux_2d_head=dict(
         in_channels=16, feat_channels=16, stacked_convs=1, norm_cfg=norm_cfg))
 # the tiny backbone's last stage has 32 channels

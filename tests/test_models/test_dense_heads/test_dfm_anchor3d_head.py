@@ -33,7 +33,9 @@ def head(cfg):
     init_default_scope('mmdet3d')
     torch.manual_seed(0)
     head_cfg = copy.deepcopy(cfg.bbox_head)
-    head_cfg.update(train_cfg=cfg.train_cfg, test_cfg=cfg.test_cfg)
+    # the detector derives in_channels from the tiny BEV hourglass (16)
+    head_cfg.update(
+        in_channels=16, train_cfg=cfg.train_cfg, test_cfg=cfg.test_cfg)
     head = MODELS.build(head_cfg)
     head.init_weights()
     return head
@@ -153,6 +155,6 @@ def test_bad_inputs(head, cfg):
     with pytest.raises(ValueError, match='LiDARInstance3DBoxes'):
         head.loss_by_feat(*outs, [cam_gt], [dict()])
     head_cfg = copy.deepcopy(cfg.bbox_head)
-    head_cfg.update(use_direction_classifier=False)
+    head_cfg.update(in_channels=16, use_direction_classifier=False)
     with pytest.raises(ValueError, match='direction classifier'):
         MODELS.build(head_cfg)

@@ -151,7 +151,7 @@ def test_head_shapes_loss_and_prediction(out_stride):
     assert fine.shape == (2, 17, 12 // out_stride, 16 // out_stride)
     depth_map = torch.zeros(2, 12, 16)
     depth_map[:, 1::3, ::2] = torch.rand(2, 4, 8) * 7 + 2.5
-    loss = head.loss(coarse, depth_map, depth_map > 6)['loss_depth']
+    loss = head.loss_by_feat(coarse, depth_map, depth_map > 6)['loss_depth']
     loss.backward()
     assert torch.isfinite(loss) and loss > 0
     assert torch.isfinite(fused.grad).all() and fused.grad.abs().sum() > 0
@@ -184,5 +184,5 @@ def test_head_bad_config_and_inputs_raise():
     with pytest.raises(ValueError, match='coarse_logits'):
         head.fine_logits(torch.randn(1, 4, 3, 4), (12, 16))
     with pytest.raises(ValueError, match='without loss_depth'):
-        _head(loss_depth=None).loss(
+        _head(loss_depth=None).loss_by_feat(
             torch.randn(1, 5, 3, 4), torch.zeros(1, 12, 16), None)

@@ -160,7 +160,7 @@ def _run(agg, fusion, head, cur, warped, depth_map):
     p_mono, p_stereo = agg(cur, (cur, warped))
     fused, weight = fusion(p_mono, p_stereo)
     coarse = head(fused)
-    loss = head.loss(coarse, depth_map, depth_map > 8)['loss_depth']
+    loss = head.loss_by_feat(coarse, depth_map, depth_map > 8)['loss_depth']
     return loss, coarse, weight
 
 

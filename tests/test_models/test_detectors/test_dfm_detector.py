@@ -12,7 +12,7 @@ from mmdet3d.structures import CameraInstance3DBoxes, LiDARInstance3DBoxes
 from mmengine.config import Config
 
 from dfm.evaluation import DfMDepthMetric
-from dfm.models.detectors import num_parameters
+from dfm.structures import BatchGeometry
 
 PAPER_CONFIG = (
     Path(__file__).resolve().parents[3] / 'configs' / '_base_' / 'models' /
@@ -242,10 +242,15 @@ def test_static_camera_and_unknown_pose(tiny_cfg, packed_samples, make_batch):
 
     # what the stereo path receives: static camera -> the current features
     # at every depth; unknown pose -> zeros (no depth signal either way)
-    geometry = model._batch_geometry(batch['data_samples'], 2,
-                                     torch.device('cpu'))
+    geometry = BatchGeometry.from_data_samples(batch['data_samples'], 2,
+                                               torch.device('cpu'))
     geo = torch.randn(2, 1, 8, 16, 64)
-    warped = model._stereo_warp(geo, geometry)
+    warped, _ = model.cost_volume.warp(
+        geo,
+        geometry.cam2img,
+        geometry.warp_cur2prev,
+        geometry.img_shape,
+        frame_valid=geometry.warp_valid)
     assert tuple(warped.shape) == (2, 8, 16, 16, 64)
     torch.testing.assert_close(
         warped[0],
@@ -354,7 +359,7 @@ def test_single_path_modes(tiny_cfg, packed_samples, make_batch, mode):
 def test_paper_config_builds():
     cfg = Config.fromfile(str(PAPER_CONFIG))
     model = MODELS.build(cfg.model)
-    count = num_parameters(model)
+    count = sum(p.numel() for p in model.parameters() if p.requires_grad)
     print(f'\nDfM paper config: {count:,} parameters')
     assert 5_000_000 < count < 12_000_000
     assert model.backbone.out_channels == (64, 128, 128, 128)
@@ -398,7 +403,7 @@ def test_bad_inputs_and_configs(tiny_cfg, packed_samples, make_batch):
 
     cfg = copy.deepcopy(tiny_cfg)
     cfg.model.depth_head.num_coarse_bins = 12
-    with pytest.raises(ValueError, match='num_bins'):
+    with pytest.raises(ValueError, match='depth_head.num_coarse_bins is 12'):
         MODELS.build(cfg.model)
     cfg = copy.deepcopy(tiny_cfg)
     cfg.model.bbox_head.anchor_generator.ranges = [[

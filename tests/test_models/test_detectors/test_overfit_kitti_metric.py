@@ -62,11 +62,9 @@ def car_only_config(tiny_cfg: Config) -> Config:
     model = cfg.model
     depth_range = (2.0, DEPTH_MAX)
     model.data_preprocessor.pad_size_divisor = PAD_DIVISOR
-    model.cost_volume.depth_cfg.update(min=depth_range[0], max=DEPTH_MAX)
-    model.depth_head.update(depth_range=depth_range)
-    model.depth_head.loss_depth.update(depth_range=depth_range)
+    model.depth_bins.update(min=depth_range[0], max=depth_range[1])
     pcr = [2.0, -16.0, -3.0, DEPTH_MAX, 16.0, 1.0]
-    model.voxel_lifting.update(point_cloud_range=pcr, depth_range=depth_range)
+    model.voxel_lifting.update(point_cloud_range=pcr)
     head = model.bbox_head
     car = cfg.class_names.index('Car')
     head.num_classes = 1

@@ -394,7 +394,10 @@ def test_atss_head_on_semantic_pyramid():
     backbone, neck = _small_model()
     img = torch.randn(2, 3, 32, 64)
     outs = neck([img, *backbone(img)])
-    losses = head.loss(outs['sem_pyramid'], _data_samples(32, 64))
+    samples = _data_samples(32, 64)
+    losses = head.loss_by_feat(*head(outs['sem_pyramid']),
+                               [s.gt_instances for s in samples],
+                               [s.metainfo for s in samples])
     assert set(losses) == {'loss_cls', 'loss_bbox', 'loss_centerness'}
     total = sum(sum(v) for v in losses.values())
     assert torch.isfinite(total) and total > 0

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from mmdet3d.structures import CameraInstance3DBoxes
 
-from ..models.detectors.dfm_detector import boxes_3d_to_2d
+from ..geometry.box_frames import boxes_3d_to_2d
 from ..visualization.drawing import map_to_original_image
 
 #: Field order of the JSON ``bboxes_3d`` rows.

@@ -1,5 +1,8 @@
 """Candidate depths shared by the cost volume, the depth head and the depth
 targets. One definition, so that bin centres can never disagree."""
+from dataclasses import dataclass
+from typing import Dict, Tuple
+
 import torch
 
 
@@ -32,3 +35,76 @@ def depth_bin_centers(depth_min: float,
         raise ValueError(f'num_bins must be >= 2, got {num_bins}')
     return torch.linspace(
         depth_min, depth_max, num_bins, dtype=dtype, device=device)
+
+
+@dataclass(frozen=True)
+class DepthBins:
+    """The one depth discretization of a DfM model.
+
+    The cost volume, the aggregation paths, the fusion and the depth head
+    use the ``num_coarse_bins`` centres (one per plane of the volume, at
+    ``stride`` image pixels per feature pixel), the depth loss the
+    ``num_fine_bins`` centres of the same range, and the voxel lifting maps
+    a depth to its continuous coarse-bin coordinate. ``DfMDetector`` builds
+    one from its ``depth_bins`` config and hands the values to its children
+    (:meth:`child_overrides`), so they can never disagree.
+
+    Args:
+        min (float): First bin centre in metres (paper 2.0).
+        max (float): Last bin centre in metres (paper 59.6).
+        num_coarse_bins (int): Planes of the cost volume (paper 72).
+        num_fine_bins (int): Bins of the depth loss (paper 288).
+        stride (int): Image pixels per cost-volume pixel (paper 4).
+    """
+
+    min: float = 2.0
+    max: float = 59.6
+    num_coarse_bins: int = 72
+    num_fine_bins: int = 288
+    stride: int = 4
+
+    def __post_init__(self) -> None:
+        depth_bin_centers(self.min, self.max, self.num_coarse_bins)
+        if self.num_fine_bins < self.num_coarse_bins:
+            raise ValueError(f'DepthBins: num_fine_bins ({self.num_fine_bins})'
+                             f' must be >= num_coarse_bins '
+                             f'({self.num_coarse_bins})')
+        if int(self.stride) != self.stride or self.stride < 1:
+            raise ValueError(f'DepthBins: stride must be a positive integer, '
+                             f'got {self.stride}')
+
+    @property
+    def depth_range(self) -> Tuple[float, float]:
+        """``(min, max)`` in metres."""
+        return (float(self.min), float(self.max))
+
+    def coarse_centers(self, **kwargs) -> torch.Tensor:
+        """``(num_coarse_bins,)`` centres (``dtype`` / ``device`` kwargs as
+        :func:`depth_bin_centers`)."""
+        return depth_bin_centers(self.min, self.max, self.num_coarse_bins,
+                                 **kwargs)
+
+    def fine_centers(self, **kwargs) -> torch.Tensor:
+        """``(num_fine_bins,)`` centres."""
+        return depth_bin_centers(self.min, self.max, self.num_fine_bins,
+                                 **kwargs)
+
+    def child_overrides(self) -> Dict[str, Dict[str, object]]:
+        """The config fields each child module of ``DfMDetector`` takes from
+        this object, by the detector's attribute name (``'aggregation'``
+        entries apply to each path)."""
+        volume = dict(min=self.min, max=self.max,
+                      num_bins=self.num_coarse_bins)
+        return dict(
+            cost_volume=dict(depth_cfg=volume, stride=self.stride),
+            aggregation=dict(num_bins=self.num_coarse_bins),
+            fusion=dict(num_bins=self.num_coarse_bins),
+            depth_head=dict(
+                depth_range=self.depth_range,
+                num_coarse_bins=self.num_coarse_bins,
+                num_bins=self.num_fine_bins,
+                feat_stride=self.stride),
+            loss_depth=dict(
+                depth_range=self.depth_range, num_bins=self.num_fine_bins),
+            voxel_lifting=dict(
+                depth_range=self.depth_range, stride=self.stride))

@@ -1,4 +1,5 @@
 from .backbones import *  # noqa: F401,F403
+from .cost_volume import *  # noqa: F401,F403
 from .dense_heads import *  # noqa: F401,F403
 from .depth import *  # noqa: F401,F403
 from .detectors import *  # noqa: F401,F403

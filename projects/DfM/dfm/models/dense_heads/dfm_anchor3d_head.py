@@ -8,8 +8,9 @@ extrinsics), so mmdet3d's LiDAR box machinery applies unchanged: anchors from
 (SECOND's rotation encoding), ``Max3DIoUAssigner`` with
 ``BboxOverlapsNearest3D``, a direction classifier, and boxes as
 :class:`~mmdet3d.structures.LiDARInstance3DBoxes` (bottom-centre ``z``).
-The detector converts ground truth into this frame and predictions back to
-camera boxes.
+:meth:`DfMAnchor3DHead.loss` and :meth:`DfMAnchor3DHead.predict` take the
+data samples' camera boxes and return camera boxes: the conversion to and
+from this frame (``dfm.geometry.box_frames``) is the head's own.
 """
 from typing import List, Optional, Sequence, Tuple
 
@@ -17,11 +18,16 @@ import torch
 from mmcv.cnn import ConvModule
 from mmdet3d.models.dense_heads import Anchor3DHead
 from mmdet3d.registry import MODELS
-from mmdet3d.structures import LiDARInstance3DBoxes
+from mmdet3d.structures import CameraInstance3DBoxes, LiDARInstance3DBoxes
+from mmdet3d.structures.det3d_data_sample import SampleList
 from mmdet3d.utils.typing_utils import InstanceList, OptInstanceList
 from mmdet.models.utils import images_to_levels, multi_apply
 from mmengine.runner import amp
+from mmengine.structures import InstanceData
 from torch import Tensor, nn
+
+from ...geometry.box_frames import bev_boxes_to_cam, cam_boxes_to_bev
+from ...structures import camera_gt_instances
 
 
 @MODELS.register_module()
@@ -291,3 +297,48 @@ class DfMAnchor3DHead(Anchor3DHead):
         if self.loss_iou is not None:
             losses['loss_iou'] = losses_iou
         return losses
+
+    def loss(self, x: Tuple[Tensor], batch_data_samples: SampleList) -> dict:
+        """Losses against the samples' ground truth.
+
+        Args:
+            x (tuple[Tensor]): BEV features, one ``(B, C, ny, nx)`` per level.
+            batch_data_samples (list[Det3DDataSample]): ``gt_instances_3d``
+                with ``CameraInstance3DBoxes`` (labels < 0, e.g. DontCare,
+                are dropped) and the metainfo.
+
+        Returns:
+            dict[str, list[Tensor]]: as :meth:`loss_by_feat`.
+        """
+        device = x[0].device
+        boxes, labels = camera_gt_instances(batch_data_samples)
+        # one conversion for the whole batch
+        bev = cam_boxes_to_bev(CameraInstance3DBoxes.cat(boxes).to(device))
+        gt_bev, start = [], 0
+        for box, label in zip(boxes, labels):
+            gt_bev.append(
+                InstanceData(
+                    bboxes_3d=bev[start:start + len(box)],
+                    labels_3d=label.to(device)))
+            start += len(box)
+        metas = [sample.metainfo for sample in batch_data_samples]
+        return self.loss_by_feat(*self(x), gt_bev, metas)
+
+    def predict(self, x: Tuple[Tensor], batch_data_samples: SampleList,
+                **kwargs) -> InstanceList:
+        """Detections of a batch as camera boxes.
+
+        Args:
+            x (tuple[Tensor]): BEV features, one ``(B, C, ny, nx)`` per level.
+            batch_data_samples (list[Det3DDataSample]): For the metainfo.
+
+        Returns:
+            list[InstanceData]: Per sample ``bboxes_3d``
+            (``CameraInstance3DBoxes`` in the sample's augmented camera
+            frame), ``scores_3d`` and ``labels_3d``.
+        """
+        metas = [sample.metainfo for sample in batch_data_samples]
+        results = self.predict_by_feat(*self(x), batch_input_metas=metas)
+        for result in results:
+            result.bboxes_3d = bev_boxes_to_cam(result.bboxes_3d)
+        return results

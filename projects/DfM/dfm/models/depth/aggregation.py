@@ -14,8 +14,6 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
-from dfm.models.necks.temporal_cost_volume import SplitConv3d
-
 VolumeInput = Union[Tensor, Tuple[Tensor, Tensor]]
 
 DEFAULT_NORM_CFG = dict(type='GN', num_groups=8)
@@ -79,13 +77,17 @@ class PlaneSweepStem(BaseModule):
         self.const_channels = const_channels
         bias = norm_cfg is None
         if const_channels > 0:
-            self.split_conv = SplitConv3d(
-                const_channels,
-                in_channels - const_channels,
-                out_channels,
-                kernel_size=3,
-                padding=1,
-                bias=bias)
+            # built through the registry: the factored convolution belongs to
+            # the cost volume package (dfm.models.cost_volume)
+            self.split_conv = MODELS.build(
+                dict(
+                    type='SplitConv3d',
+                    cur_channels=const_channels,
+                    warp_channels=in_channels - const_channels,
+                    out_channels=out_channels,
+                    kernel_size=3,
+                    padding=1,
+                    bias=bias))
             self.conv = self.split_conv.conv
         else:
             self.split_conv = None

@@ -31,6 +31,7 @@ from mmengine.model import BaseModule
 from torch import Tensor, nn
 
 from dfm.geometry.depth_bins import depth_bin_centers
+from dfm.structures import stack_pixel_maps
 
 
 def interpolate_depth_bins(volume: Tensor, num_bins: int) -> Tensor:
@@ -281,8 +282,29 @@ class DfMDepthHead(BaseModule):
         return resample_feature_map(
             depth.unsqueeze(1), (img_h, img_w), self.out_stride, 1).squeeze(1)
 
-    def loss(self, coarse_logits: Tensor, depth_map: Tensor,
-             fg_mask: Optional[Tensor]) -> Dict[str, Tensor]:
+    def loss(self, coarse_logits: Tensor, batch_data_samples: Sequence,
+             img_hw: Tuple[int, int]) -> Dict[str, Tensor]:
+        """Depth loss against the samples' LiDAR depth maps.
+
+        Args:
+            coarse_logits: ``(B, D_c, h, w)``.
+            batch_data_samples: ``Det3DDataSample`` list with
+                ``gt_depth_map`` and ``gt_fg_mask`` ``(H_i, W_i)`` (see
+                ``PackDfMInputs``).
+            img_hw: ``(H, W)`` of the padded batch input; the maps are
+                zero-padded to it as the images are.
+
+        Returns:
+            ``dict(loss_depth=scalar)``.
+        """
+        depth_map = stack_pixel_maps(batch_data_samples, 'gt_depth_map',
+                                     img_hw)
+        fg_mask = stack_pixel_maps(batch_data_samples, 'gt_fg_mask',
+                                   img_hw).bool()
+        return self.loss_by_feat(coarse_logits, depth_map, fg_mask)
+
+    def loss_by_feat(self, coarse_logits: Tensor, depth_map: Tensor,
+                     fg_mask: Optional[Tensor]) -> Dict[str, Tensor]:
         """Depth loss of the fine distribution against the LiDAR depth map.
 
         Args:

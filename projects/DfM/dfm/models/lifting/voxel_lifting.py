@@ -23,15 +23,8 @@ import torch.nn.functional as F
 from mmdet3d.registry import MODELS
 from torch import Tensor, nn
 
+from ...geometry.box_frames import BEV2CAM
 from ...geometry.projection import pixels_to_grid, project_points
-
-# Maps BEV-frame points to camera points: cam = BEV2CAM @ bev.
-BEV2CAM = (
-    (0., -1., 0., 0.),
-    (0., 0., -1., 0.),
-    (1., 0., 0., 0.),
-    (0., 0., 0., 1.),
-)
 
 # Grid value for samples that must read zeros (outside every volume axis).
 _OUTSIDE = -2.0

@@ -340,3 +340,55 @@ def edge_aware_smoothness(depth: Tensor,
     grad_img_y = (img[..., :-1, :] - img[..., 1:, :]).abs().mean(dim=1)
     return ((grad_disp_x * torch.exp(-grad_img_x)).mean() +
             (grad_disp_y * torch.exp(-grad_img_y)).mean())
+
+
+def photometric_losses(imgs: Optional[Tensor], depth: Optional[Tensor],
+                       cam2img: Optional[Tensor], cur2prev: Tensor,
+                       frame_weight: Tensor, cfg: dict,
+                       depth_mask: Optional[Tensor] = None,
+                       img_shape: Optional[Tensor] = None
+                       ) -> Dict[str, Tensor]:
+    """The pose head's self-supervised losses: :func:`photometric_loss` of
+    the preceding frames synthesized with ``cur2prev`` and ``depth`` and,
+    with ``smooth_weight > 0``, :func:`edge_aware_smoothness` of the depth.
+
+    Args:
+        imgs: ``(B, N+1, 3, H, W)`` RGB in ``[0, 1]``, current first.
+        depth: ``(B, H, W)`` current depth (detached for the warp when
+            ``cfg['detach_depth']``).
+        cam2img: ``(B, N+1, 4, 4)`` per-frame projections.
+        cur2prev: ``(B, N, 4, 4)`` the pose to warp with.
+        frame_weight: ``(B, N)`` bool frames that count.
+        cfg: ``loss_weight``, ``alpha``, ``automask``, ``smooth_weight``,
+            ``detach_depth``.
+        depth_mask: optional ``(B, H, W)`` pixels whose depth may be used.
+        img_shape: optional ``(B, 2)`` un-padded ``(H, W)``.
+
+    Returns:
+        dict: ``loss_photometric`` (and ``loss_smooth``).
+    """
+    if imgs is None or depth is None or cam2img is None:
+        raise ValueError('PoseFreeHead: loss_photometric needs imgs, '
+                         'depth and cam2img')
+    batch, num_prev = frame_weight.shape
+    if not isinstance(imgs, Tensor) or imgs.dim() != 5 or imgs.shape[:2] \
+            != (batch, num_prev + 1):
+        raise ValueError(f'imgs: expected ({batch}, {num_prev + 1}, 3, H, '
+                         f'W), got {getattr(imgs, "shape", None)}')
+    warp_depth = depth.detach() if cfg['detach_depth'] else depth
+    loss, _ = photometric_loss(
+        imgs[:, 0],
+        imgs[:, 1:],
+        warp_depth,
+        torch.as_tensor(cam2img, device=imgs.device).double(),
+        cur2prev,
+        frame_mask=frame_weight,
+        pixel_mask=depth_mask,
+        img_shape=img_shape,
+        alpha=cfg['alpha'],
+        automask=cfg['automask'])
+    losses = dict(loss_photometric=cfg['loss_weight'] * loss)
+    if cfg['smooth_weight'] > 0:
+        losses['loss_smooth'] = cfg['smooth_weight'] * \
+            edge_aware_smoothness(depth, imgs[:, 0])
+    return losses

@@ -53,7 +53,6 @@ Special cases (no NaN in any of them):
 - Identical or textureless frames: with auto-masking every pixel takes the
   identity error (0 for identical frames), so the photometric loss is ~0.
 """
-import math
 from typing import Dict, Optional, Tuple
 
 import torch
@@ -61,22 +60,16 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
-from ...geometry import (check_rigid, euler_to_matrix, matrix_to_euler,
-                         matrix_to_quaternion, normalize_quaternion,
-                         pose_matrix, quaternion_multiply,
+from ...geometry import (check_rigid, euler_to_matrix, pose_matrix,
                          quaternion_to_matrix)
-from .photometric import edge_aware_smoothness, photometric_loss
+from ...structures import BatchGeometry
+from .photometric import photometric_losses
+from .pose_loss import pose_l1_loss
 
 _LOSS_POSE_KEYS = {'translation_weight', 'rotation_weight'}
 _LOSS_PHOTOMETRIC_KEYS = {
     'loss_weight', 'alpha', 'automask', 'smooth_weight', 'detach_depth'
 }
-
-
-def _weighted_mean(values: Tensor, weight: Tensor) -> Tensor:
-    """Mean of ``values`` over ``weight`` (same shape); 0 for no weight."""
-    weight = weight.to(values.dtype)
-    return (values * weight).sum() / weight.sum().clamp_min(1)
 
 
 @MODELS.register_module()
@@ -285,45 +278,6 @@ class PoseFreeHead(BaseModule):
         return self.decode(
             self(cur_feats, prev_feats), cur2prev, static_camera, pose_valid)
 
-    def _final_rotation_param(self, pred: Dict[str,
-                                               Tensor], cur2prev_pred: Tensor,
-                              given: Optional[Tensor]) -> Tensor:
-        """Unit quaternion (or Euler angles) of the final rotation."""
-        rotation = pred['rotation'].double()
-        if self.rotation == 'quaternion':
-            quat = normalize_quaternion(rotation)
-            if self.mode == 'refine':
-                quat = quaternion_multiply(
-                    quat, matrix_to_quaternion(given[..., :3, :3]))
-            return quat
-        if self.mode == 'refine':
-            return matrix_to_euler(cur2prev_pred[..., :3, :3])
-        return rotation
-
-    def _loss_pose(self, pred: Dict[str, Tensor], cur2prev_pred: Tensor,
-                   gt_cur2prev: Tensor, given: Optional[Tensor],
-                   weight: Tensor) -> Dict[str, Tensor]:
-        cfg = self.loss_pose_cfg
-        trans_err = (cur2prev_pred[..., :3, 3] -
-                     gt_cur2prev[..., :3, 3]).abs().sum(dim=-1)
-        final = self._final_rotation_param(pred, cur2prev_pred, given)
-        gt_rot = gt_cur2prev[..., :3, :3]
-        if self.rotation == 'quaternion':
-            target = matrix_to_quaternion(gt_rot)
-            rot_err = torch.minimum((final - target).abs().sum(dim=-1),
-                                    (final + target).abs().sum(dim=-1))
-        else:
-            diff = final - matrix_to_euler(gt_rot)
-            # wrap to (-pi, pi]: the same rotation, whatever its branch
-            diff = diff - 2 * math.pi * torch.round(diff / (2 * math.pi))
-            rot_err = diff.abs().sum(dim=-1)
-        dtype = pred['translation'].dtype
-        return dict(
-            loss_pose_translation=cfg['translation_weight'] *
-            _weighted_mean(trans_err, weight).to(dtype),
-            loss_pose_rotation=cfg['rotation_weight'] *
-            _weighted_mean(rot_err, weight).to(dtype))
-
     def loss_by_feat(self,
                      pred: Dict[str, Tensor],
                      cur2prev_pred: Tensor,
@@ -384,44 +338,14 @@ class PoseFreeHead(BaseModule):
                 raise ValueError('PoseFreeHead: loss_pose needs gt_cur2prev')
             gt = self._check_pose(gt_cur2prev, 'gt_cur2prev', shape).to(device)
             losses.update(
-                self._loss_pose(pred, cur2prev_pred, gt, given,
-                                frame_weight & valid))
+                pose_l1_loss(pred, cur2prev_pred, gt, given,
+                             frame_weight & valid, self.loss_pose_cfg,
+                             self.rotation, self.mode))
         if self.loss_photometric_cfg is not None:
             losses.update(
-                self._loss_photometric(imgs, depth, cam2img, cur2prev_pred,
-                                       frame_weight, depth_mask, img_shape))
-        return losses
-
-    def _loss_photometric(self, imgs: Optional[Tensor],
-                          depth: Optional[Tensor], cam2img: Optional[Tensor],
-                          cur2prev_pred: Tensor, frame_weight: Tensor,
-                          depth_mask: Optional[Tensor],
-                          img_shape: Optional[Tensor]) -> Dict[str, Tensor]:
-        cfg = self.loss_photometric_cfg
-        if imgs is None or depth is None or cam2img is None:
-            raise ValueError('PoseFreeHead: loss_photometric needs imgs, '
-                             'depth and cam2img')
-        batch, num_prev = frame_weight.shape
-        if not isinstance(imgs, Tensor) or imgs.dim() != 5 or imgs.shape[:2] \
-                != (batch, num_prev + 1):
-            raise ValueError(f'imgs: expected ({batch}, {num_prev + 1}, 3, H, '
-                             f'W), got {getattr(imgs, "shape", None)}')
-        warp_depth = depth.detach() if cfg['detach_depth'] else depth
-        loss, _ = photometric_loss(
-            imgs[:, 0],
-            imgs[:, 1:],
-            warp_depth,
-            torch.as_tensor(cam2img, device=imgs.device).double(),
-            cur2prev_pred,
-            frame_mask=frame_weight,
-            pixel_mask=depth_mask,
-            img_shape=img_shape,
-            alpha=cfg['alpha'],
-            automask=cfg['automask'])
-        losses = dict(loss_photometric=cfg['loss_weight'] * loss)
-        if cfg['smooth_weight'] > 0:
-            losses['loss_smooth'] = cfg['smooth_weight'] * \
-                edge_aware_smoothness(depth, imgs[:, 0])
+                photometric_losses(imgs, depth, cam2img, cur2prev_pred,
+                                   frame_weight, self.loss_photometric_cfg,
+                                   depth_mask, img_shape))
         return losses
 
     def loss(self, cur_feats: Tensor, prev_feats: Tensor,
@@ -442,3 +366,73 @@ class PoseFreeHead(BaseModule):
             kwargs.get('cur2prev') if self.mode == 'refine' else None,
             kwargs.get('static_camera'), kwargs.get('pose_valid'))
         return self.loss_by_feat(pred, cur2prev_pred, **kwargs)
+
+    def predict_geometry(
+            self, backbone_feats: Tensor,
+            geometry: BatchGeometry) -> Tuple[Dict[str, Tensor],
+                                              BatchGeometry]:
+        """The pose of a detector's batch and the geometry warping with it.
+
+        Args:
+            backbone_feats: ``(B, N+1, C, h, w)`` encoder features, current
+                frame first.
+            geometry: the batch's geometry; ``'refine'`` corrects its given
+                ``cur2prev`` (frames of unknown pose pass through and stay
+                out of the cost volume), ``'pose_free'`` ignores it and
+                every frame is warped with the prediction.
+
+        Returns:
+            tuple: :meth:`forward`'s output with ``cur2prev_pred`` ``(B, N,
+            4, 4)`` float64 (differentiable), and the geometry of
+            :meth:`BatchGeometry.with_predicted_pose` (detached pose).
+        """
+        given = geometry.given_cur2prev if self.mode == 'refine' else None
+        pred = self(backbone_feats[:, 0], backbone_feats[:, 1:])
+        cur2prev = self.decode(pred, given, geometry.static_camera,
+                               geometry.pose_known)
+        return dict(pred, cur2prev_pred=cur2prev), \
+            geometry.with_predicted_pose(cur2prev, self.mode == 'pose_free')
+
+    def loss_from_geometry(self,
+                           pred: Dict[str, Tensor],
+                           geometry: BatchGeometry,
+                           imgs: Optional[Tensor] = None,
+                           depth: Optional[Tensor] = None
+                           ) -> Dict[str, Tensor]:
+        """:meth:`loss_by_feat` of a :meth:`predict_geometry` output.
+
+        The L1 target is metainfo ``cur2prev_exact`` when every sample has
+        it, else (``'pose_free'`` only) the dataset's ``cur2prev``; frames of
+        unknown pose have no target.
+
+        Args:
+            pred: output of :meth:`predict_geometry`.
+            geometry: the batch's geometry.
+            imgs: ``(B, N+1, 3, H, W)`` RGB in ``[0, 1]`` (photometric loss).
+            depth: ``(B, H, W)`` current depth (photometric loss).
+
+        Returns:
+            dict: the losses of :meth:`loss_by_feat`.
+        """
+        target = None
+        if self.loss_pose_cfg is not None:
+            target = geometry.cur2prev_exact
+            if target is None and self.mode == 'pose_free':
+                target = geometry.given_cur2prev
+            if target is None:
+                raise ValueError(
+                    'PoseFreeHead: loss_pose needs a target pose: metainfo '
+                    'cur2prev_exact (or, in pose_free mode, cur2prev) for '
+                    'every sample')
+        return self.loss_by_feat(
+            pred,
+            pred['cur2prev_pred'],
+            imgs=imgs,
+            depth=depth,
+            cam2img=None if imgs is None else geometry.cam2img,
+            cur2prev=geometry.given_cur2prev
+            if self.mode == 'refine' else None,
+            gt_cur2prev=target,
+            pose_valid=geometry.pose_known,
+            static_camera=geometry.static_camera,
+            img_shape=geometry.img_shape)

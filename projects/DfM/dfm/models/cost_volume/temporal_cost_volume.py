@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
-from torch import Tensor, nn
+from torch import Tensor
 
 from ...geometry import depth_bin_centers, pixel_transform
 from ...geometry.projection import sweep_grid_planar
@@ -57,7 +57,10 @@ class TemporalCostVolume(BaseModule):
 
     With ``N > 1`` preceding frames, the warped features are averaged over
     the frames in which the point is valid (zero where it is valid in none)
-    and the validity mask is "valid in any frame".
+    and the validity mask is "valid in any frame". A per-frame
+    ``frame_valid`` (e.g. the dataset's ``pose_valid``: False for an
+    identity placeholder of an unknown pose) removes a frame from the
+    average at every depth.
 
     Args:
         depth_cfg: candidate depths ``dict(min, max, num_bins)`` in metres,
@@ -103,7 +106,8 @@ class TemporalCostVolume(BaseModule):
             prev_feats: Tensor,
             cam2img: MatrixInput,
             cur2prev: MatrixInput,
-            img_shape: Optional[ShapeInput] = None) -> Tuple[Tensor, Tensor]:
+            img_shape: Optional[ShapeInput] = None,
+            frame_valid: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """Stereo volume and its validity.
 
         Args:
@@ -117,20 +121,24 @@ class TemporalCostVolume(BaseModule):
             img_shape: optional ``(H, W)`` of the un-padded image, one for
                 all samples or one per sample; reprojections outside it are
                 invalid. Defaults to the whole feature map.
+            frame_valid: optional ``(B, N)`` bool; False leaves a frame out
+                at every depth. Defaults to all frames.
 
         Returns:
             tuple: stereo volume ``(B, 2C, D, h, w)`` and validity
             ``(B, D, h, w)`` bool.
         """
         self._check_cur_feats(cur_feats, prev_feats)
-        warped, valid = self.warp(prev_feats, cam2img, cur2prev, img_shape)
+        warped, valid = self.warp(prev_feats, cam2img, cur2prev, img_shape,
+                                  frame_valid)
         return self.concat_volume(cur_feats, warped), valid
 
     def warp(self,
              prev_feats: Tensor,
              cam2img: MatrixInput,
              cur2prev: MatrixInput,
-             img_shape: Optional[ShapeInput] = None) -> Tuple[Tensor, Tensor]:
+             img_shape: Optional[ShapeInput] = None,
+             frame_valid: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """The warped half of the stereo volume, aggregated over frames.
 
         The current half is ``cur_feats`` itself (constant along D): feed
@@ -143,6 +151,16 @@ class TemporalCostVolume(BaseModule):
         """
         warped, valid = self.warp_frames(prev_feats, cam2img, cur2prev,
                                          img_shape)
+        if frame_valid is not None:
+            expected = tuple(prev_feats.shape[:2])
+            if tuple(frame_valid.shape) != expected:
+                raise ValueError(f'frame_valid: expected {expected} (batch, '
+                                 f'frames), got {tuple(frame_valid.shape)}')
+            valid = valid & frame_valid.to(valid.device)[:, :, None, None,
+                                                         None]
+            weight = valid.unsqueeze(2).to(warped.dtype)  # (B, N, 1, D, h, w)
+            count = weight.sum(dim=1).clamp(min=1)
+            return (warped * weight).sum(dim=1) / count, valid.any(dim=1)
         if warped.shape[1] == 1:
             return warped[:, 0], valid[:, 0]
         count = valid.sum(dim=1)  # (B, D, h, w)
@@ -253,149 +271,20 @@ class TemporalCostVolume(BaseModule):
         pixels, or None for the whole feature map."""
         if img_shape is None:
             return None
-        shapes = np.asarray(img_shape, dtype=np.float64)
-        if shapes.shape == (2, ):
-            shapes = np.broadcast_to(shapes, (batch, 2))
-        if shapes.shape != (batch, 2):
+        shapes = torch.as_tensor(
+            img_shape, dtype=torch.float64, device=device)
+        if tuple(shapes.shape) == (2, ):
+            shapes = shapes.expand(batch, 2)
+        if tuple(shapes.shape) != (batch, 2):
             raise ValueError('img_shape: expected (H, W) or one (H, W) per '
-                             f'sample ({batch}), got shape {shapes.shape}')
-        limit = np.array([height, width], dtype=np.float64) * self.stride
-        if (shapes < 1).any() or (shapes > limit).any():
+                             f'sample ({batch}), got shape '
+                             f'{tuple(shapes.shape)}')
+        limit = shapes.new_tensor([height, width]) * self.stride
+        if bool(((shapes < 1) | (shapes > limit)).any()):
             raise ValueError(
                 f'img_shape {shapes.tolist()}: each (H, W) must be >= 1 and '
                 f'covered by the {height}x{width} features at stride '
                 f'{self.stride} (at most {limit.tolist()})')
-        uv_max = np.minimum((shapes[:, ::-1] - 1) / self.stride,
-                            [width - 1, height - 1])
-        return torch.as_tensor(uv_max.copy(), device=device)[:, None]
-
-
-@MODELS.register_module()
-class SplitConv3d(nn.Module):
-    """3D convolution over ``concat(cur broadcast along D, warped)`` without
-    building the concatenation.
-
-    By linearity, ``conv3d(concat(cur_b, warped), W) = conv3d(cur_b, W_cur) +
-    conv3d(warped, W_warp)``. ``cur_b`` is constant along D, so at output
-    depth ``d`` its term is the 2D convolution of ``cur`` with ``W_cur``
-    summed over the depth taps that fall inside ``[0, D)``. With zero depth
-    padding those are all taps in the interior and fewer at the first/last
-    ``padding`` depths: one 2D convolution per distinct tap set (at most
-    ``2 * kd - 1``), broadcast-added to the warped term. The result equals
-    ``nn.Conv3d`` over the concatenation (same parameters, stored as
-    ``self.conv``, so checkpoints are interchangeable) up to float rounding.
-
-    Stride and dilation are 1; zero padding.
-
-    Args:
-        cur_channels: channels of the current (constant-along-D) part.
-        warp_channels: channels of the warped part (0: monocular volume).
-        out_channels: output channels.
-        kernel_size: int or ``(kd, kh, kw)``.
-        padding: int or ``(pd, ph, pw)``, each ``0 <= p < k``.
-        bias: whether to add a bias.
-    """
-
-    def __init__(self,
-                 cur_channels: int,
-                 warp_channels: int,
-                 out_channels: int,
-                 kernel_size: Union[int, Tuple[int, int, int]] = 3,
-                 padding: Union[int, Tuple[int, int, int]] = 1,
-                 bias: bool = True) -> None:
-        super().__init__()
-        if cur_channels < 1 or warp_channels < 0 or out_channels < 1:
-            raise ValueError(
-                'SplitConv3d: need cur_channels >= 1, warp_channels >= 0, '
-                f'out_channels >= 1, got {cur_channels}, {warp_channels}, '
-                f'{out_channels}')
-        kernel = nn.modules.utils._triple(kernel_size)
-        pad = nn.modules.utils._triple(padding)
-        if any(not 0 <= p < k for p, k in zip(pad, kernel)):
-            raise ValueError(f'SplitConv3d: padding {pad} must satisfy '
-                             f'0 <= p < k for kernel {kernel}')
-        self.cur_channels = cur_channels
-        self.warp_channels = warp_channels
-        self.conv = nn.Conv3d(
-            cur_channels + warp_channels,
-            out_channels,
-            kernel,
-            padding=pad,
-            bias=bias)
-
-    def forward(self,
-                cur: Tensor,
-                warped: Optional[Tensor] = None,
-                num_depths: Optional[int] = None) -> Tensor:
-        """
-        Args:
-            cur: ``(B, Cc, h, w)`` current features.
-            warped: ``(B, Cw, D, h, w)``; None iff ``warp_channels == 0``.
-            num_depths: D when ``warped`` is None.
-
-        Returns:
-            ``(B, out_channels, D', h', w')``, as ``self.conv`` on the
-            concatenation.
-        """
-        if cur.dim() != 4 or cur.shape[1] != self.cur_channels:
-            raise ValueError(f'cur: expected (B, {self.cur_channels}, h, w), '
-                             f'got {tuple(cur.shape)}')
-        if self.warp_channels == 0:
-            if warped is not None or num_depths is None or num_depths < 1:
-                raise ValueError('SplitConv3d with warp_channels=0: pass '
-                                 'warped=None and num_depths >= 1')
-        else:
-            expected = (cur.shape[0], self.warp_channels)
-            if (warped is None or warped.dim() != 5
-                    or tuple(warped.shape[:2]) != expected
-                    or warped.shape[-2:] != cur.shape[-2:]):
-                raise ValueError(
-                    f'warped: expected ({expected[0]}, {expected[1]}, D, '
-                    f'{cur.shape[2]}, {cur.shape[3]}), got '
-                    f'{None if warped is None else tuple(warped.shape)}')
-            num_depths = warped.shape[2]
-        weight, bias = self.conv.weight, self.conv.bias
-        kd, pd = self.conv.kernel_size[0], self.conv.padding[0]
-        out_depths = num_depths + 2 * pd - kd + 1
-        if out_depths < 1:
-            raise ValueError(f'num_depths {num_depths} is too small for '
-                             f'kernel depth {kd} with padding {pd}')
-        # depth taps [lo, hi] inside the input for each output depth; equal
-        # tap sets form contiguous runs of output depths
-        dep = torch.arange(out_depths)
-        taps = torch.stack([(pd - dep).clamp_min(0),
-                            (pd - dep + num_depths - 1).clamp_max(kd - 1)], 1)
-        runs, counts = torch.unique_consecutive(
-            taps, dim=0, return_counts=True)
-        tap_mask = ((torch.arange(kd) >= runs[:, :1]) &
-                    (torch.arange(kd) <= runs[:, 1:])).to(weight)  # (R, kd)
-        w_cur = torch.einsum('rk,oikhw->roihw', tap_mask,
-                             weight[:, :self.cur_channels])
-        num_runs, out_ch = w_cur.shape[:2]
-        # the bias goes to the convolution that covers every output voxel
-        terms = F.conv2d(
-            cur,
-            w_cur.reshape(num_runs * out_ch, *w_cur.shape[2:]),
-            bias=None
-            if warped is not None or bias is None else bias.repeat(num_runs),
-            padding=self.conv.padding[1:])
-        terms = terms.view(cur.shape[0], num_runs, out_ch, *terms.shape[-2:])
-        if warped is None:
-            out = terms.new_empty(cur.shape[0], out_ch, out_depths,
-                                  *terms.shape[-2:])
-        else:
-            out = F.conv3d(
-                warped,
-                weight[:, self.cur_channels:],
-                bias=bias,
-                padding=self.conv.padding)
-        start = 0
-        for run, count in enumerate(counts.tolist()):
-            piece = out[:, :, start:start + count]
-            term = terms[:, run].unsqueeze(2)
-            if warped is None:
-                piece.copy_(term.expand_as(piece))
-            else:
-                piece.add_(term)
-            start += count
-        return out
+        uv_max = torch.minimum((shapes.flip(-1) - 1) / self.stride,
+                               shapes.new_tensor([width - 1, height - 1]))
+        return uv_max[:, None]

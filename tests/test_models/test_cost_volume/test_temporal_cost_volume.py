@@ -6,7 +6,7 @@ import torch
 from mmdet3d.registry import MODELS
 
 from dfm.geometry import depth_bin_centers
-from dfm.models.necks import SplitConv3d, TemporalCostVolume
+from dfm.models.cost_volume import SplitConv3d, TemporalCostVolume
 
 P2 = torch.tensor([[7.215377e+02, 0.0, 6.095593e+02, 4.485728e+01],
                    [0.0, 7.215377e+02, 1.728540e+02, 2.163791e-01],
@@ -297,22 +297,13 @@ def test_bad_inputs_raise():
         neck(cur, prev, [cams[0].numpy()], poses)
     with pytest.raises(ValueError, match='prev_feats'):
         neck(cur, prev[:, 0], cams, poses)
+    # rigid poses and invertible projections are validated once per batch
+    # by BatchGeometry (tests/test_structures); a non-finite pose still
+    # cannot pass
     bad = poses.clone()
     bad[1, 0, 0, 3] = float('nan')
-    with pytest.raises(ValueError, match='cur2prev: contains non-finite'):
+    with pytest.raises(ValueError, match='non-finite'):
         neck(cur, prev, cams, bad)
-    bad = poses.clone()
-    bad[0, 0, :3, :3] *= 2
-    with pytest.raises(ValueError, match='cur2prev: rotation'):
-        neck(cur, prev, cams, bad)
-    bad = cams.clone()
-    bad[1, 1, 0, 0] = 0
-    with pytest.raises(ValueError, match='zero focal length'):
-        neck(cur, prev, bad, poses)
-    bad = cams.clone()
-    bad[0, 0, 1, 1] = 0
-    with pytest.raises(ValueError, match='zero focal length'):
-        neck(cur, prev, bad, poses)
     for depth_cfg in (dict(min=0.0, max=10.0,
                            num_bins=4), dict(min=-1.0, max=10.0, num_bins=4)):
         with pytest.raises(ValueError, match='depth_min must be > 0'):

@@ -8,9 +8,8 @@ import torch
 from mmdet3d.structures import (CameraInstance3DBoxes, LiDARInstance3DBoxes,
                                 points_cam2img)
 
-from dfm.models.detectors import (bev_boxes_to_cam, boxes_3d_to_2d,
-                                  cam_boxes_to_bev)
-from dfm.models.lifting import BEV2CAM
+from dfm.geometry import (BEV2CAM, bev_boxes_to_cam, boxes_3d_to_2d,
+                          cam_boxes_to_bev)
 
 ROT = torch.tensor(BEV2CAM, dtype=torch.float32)[:3, :3]  # cam = ROT @ bev
 
