@@ -6,9 +6,8 @@ import torch
 
 from dfm.geometry import (INVALID_GRID_VALUE, check_cam2img, check_rigid,
                           grid_to_pixels, pixel_transform, pixels_to_grid,
-                          project_points, projection, sweep_grid,
-                          unproject_pixels, warp_grid)
-from dfm.geometry.projection import sweep_grid_planar
+                          project_points, reprojection, sweep_grid,
+                          sweep_grid_planar, unproject_pixels, warp_grid)
 
 # KITTI P2 of training sample 000008 (calib in the shared sample's infos):
 # a baseline term in the 4th column, cx != W / 2
@@ -494,9 +493,10 @@ def test_in_front_shortcut_is_conservative():
         yaw = float(torch.rand((), generator=gen)) * 200 - 100
         t = tuple((torch.rand(3, generator=gen) * 8 - 4).tolist())
         mat = pixel_transform(P2, P2, _pose(yaw_deg=yaw, t=t), stride=4)
-        rows, cols, offsets = projection._ray_terms(mat, hw, hw)
+        rows, cols, offsets = reprojection._ray_terms(mat, hw, hw)
         z = offsets[2] + depths.double()[:, None, None] * (rows[2] + cols[2])
-        shortcut = projection._all_in_front(rows, cols, offsets, depths, 1e-6)
+        shortcut = reprojection._all_in_front(rows, cols, offsets, depths,
+                                              1e-6)
         if shortcut:
             assert (z > 1e-6).all()
         decisions.append(shortcut)

@@ -3,7 +3,7 @@
 For every current pixel and candidate depth, the preceding image is sampled
 where that 3D point lands (the cost volume's reprojection,
 :func:`~dfm.geometry.projection.pixel_transform` and
-:func:`~dfm.geometry.projection.sweep_grid`), and the normalized
+:func:`~dfm.geometry.reprojection.sweep_grid`), and the normalized
 cross-correlation (NCC) of the ``patch x patch`` neighbourhoods is the
 matching score: every pixel of a patch is warped at the patch's candidate
 depth (a fronto-parallel plane). The best-scoring depth is a non-learned
@@ -21,8 +21,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .projection import check_cam2img, pixel_transform, sweep_grid
-from .rigid import check_rigid
+from .projection import pixel_transform
+from .reprojection import sweep_grid
+from .validation import check_cam2img, check_rigid
 
 ArrayLike = Union[np.ndarray, Tensor]
 

@@ -19,8 +19,8 @@ import cv2
 import numpy as np
 import torch
 
-from .projection import check_cam2img, unproject_pixels
-from .rigid import check_rigid
+from .projection import unproject_pixels
+from .validation import check_cam2img, check_rigid
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
 

@@ -1,46 +1,12 @@
 """Rigid transforms (4x4, float64) for poses such as ``cam2global`` and
-``cur2prev``. See ``projects/DfM/docs/conventions.md``."""
+``cur2prev``: inverse and relative pose (``validation.check_rigid``
+validates them). See ``projects/DfM/docs/conventions.md``."""
 from typing import Union
 
 import numpy as np
 import torch
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
-
-
-def check_rigid(mat: ArrayLike,
-                name: str = 'pose',
-                atol: float = 1e-4) -> None:
-    """Raise ``ValueError`` unless ``mat`` is a (batch of) finite rigid 4x4
-    transform(s).
-
-    Args:
-        mat: ``(..., 4, 4)`` array or tensor.
-        name: what the matrix is, used in the error message (a field or file).
-        atol: tolerance on ``R^T R = I``, ``det R = 1`` and the last row.
-    """
-    m = mat.detach().cpu().double().numpy() if isinstance(
-        mat, torch.Tensor) else np.asarray(
-            mat, dtype=np.float64)
-    if m.shape[-2:] != (4, 4):
-        raise ValueError(f'{name}: expected a (..., 4, 4) rigid transform, '
-                         f'got shape {tuple(m.shape)}')
-    if not np.isfinite(m).all():
-        raise ValueError(f'{name}: contains non-finite values')
-    rot = m[..., :3, :3]
-    eye = np.broadcast_to(np.eye(3), rot.shape)
-    ortho_err = np.abs(np.swapaxes(rot, -1, -2) @ rot - eye).max(initial=0.0)
-    if ortho_err > atol:
-        raise ValueError(f'{name}: rotation part is not orthonormal '
-                         f'(max |R^T R - I| = {ortho_err:.2e})')
-    det = np.linalg.det(rot)
-    if np.any(np.abs(det - 1.0) > atol):
-        raise ValueError(f'{name}: rotation part has determinant '
-                         f'{np.asarray(det).ravel()[0]:.4f}, expected +1 '
-                         '(a reflection or a scaled matrix is not a pose)')
-    last = m[..., 3, :]
-    if np.abs(last - np.array([0., 0., 0., 1.])).max(initial=0.0) > atol:
-        raise ValueError(f'{name}: last row must be [0, 0, 0, 1]')
 
 
 def rigid_inverse(mat: ArrayLike) -> ArrayLike:
