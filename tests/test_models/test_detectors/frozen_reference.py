@@ -31,7 +31,9 @@ from mmengine.structures import InstanceData
 
 REPO = Path(__file__).resolve().parents[3]
 TINY_CONFIG = REPO / 'configs' / '_base_' / 'models' / 'dfm_tiny_synthetic.py'
+PAPER_CONFIG = REPO / 'configs' / 'dfm' / 'dfm_r34_8xb1-60e_kitti-3class.py'
 FROZEN_FILE = REPO / 'tests' / 'data' / 'frozen_detector_outputs.json'
+FROZEN_KEYS_FILE = REPO / 'tests' / 'data' / 'frozen_state_dict_shapes.json'
 HEIGHT, WIDTH = 64, 160
 VARIANTS = ('fused_two_prev', 'pose_free', 'refine')
 NUM_PROJECTIONS = 3
@@ -190,10 +192,28 @@ def reference_outputs() -> Dict[str, Dict[str, object]]:
     return {variant: run_variant(variant) for variant in VARIANTS}
 
 
+def state_dict_shapes() -> Dict[str, Dict[str, List[int]]]:
+    """Parameter and buffer shapes, by name, of the tiny variants and the
+    paper config: old checkpoints load only while these stay the same."""
+    import dfm  # noqa: F401  (registers the DfM modules)
+
+    init_default_scope('mmdet3d')
+    models = {variant: build_model(variant) for variant in VARIANTS}
+    models['paper'] = MODELS.build(Config.fromfile(str(PAPER_CONFIG)).model)
+    return {
+        name: {
+            key: list(value.shape)
+            for key, value in model.state_dict().items()
+        }
+        for name, model in models.items()
+    }
+
+
 def main(argv: List[str]) -> None:
     FROZEN_FILE.parent.mkdir(parents=True, exist_ok=True)
     FROZEN_FILE.write_text(json.dumps(reference_outputs(), indent=1) + '\n')
-    print(f'wrote {FROZEN_FILE}')
+    FROZEN_KEYS_FILE.write_text(json.dumps(state_dict_shapes()) + '\n')
+    print(f'wrote {FROZEN_FILE} and {FROZEN_KEYS_FILE}')
 
 
 if __name__ == '__main__':

@@ -7,7 +7,8 @@ import json
 
 import numpy as np
 import pytest
-from frozen_reference import FROZEN_FILE, VARIANTS, run_variant
+from frozen_reference import (FROZEN_FILE, FROZEN_KEYS_FILE, VARIANTS,
+                              run_variant, state_dict_shapes)
 
 # The reference was computed on one CPU; another CPU's float32 kernels
 # (AVX2 vs AVX-512, other blockings) differ per operation by a few ulp
@@ -51,3 +52,13 @@ def test_outputs_equal_frozen_reference(frozen, variant):
                 rtol=RELATIVE_TOLERANCE,
                 atol=1e-6,
                 err_msg=key)
+
+
+def test_checkpoints_keep_loading():
+    """Catches a renamed, added, removed or reshaped parameter or buffer of
+    the tiny variants and the paper config against the shapes recorded
+    before the #11 restructure (old checkpoints would no longer load)."""
+    expected = json.loads(FROZEN_KEYS_FILE.read_text())
+    got = state_dict_shapes()
+    for name, shapes in expected.items():
+        assert got[name] == shapes, name
