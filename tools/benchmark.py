@@ -6,7 +6,7 @@ Usage::
     python tools/benchmark.py [--configs CFG ...] [--device cpu] \\
         [--repeats 3] [--warmup 1] [--shape 320 1248] [--threads N] \\
         [--skip-train] [--skip-pipeline] [--pipeline-samples 20] \\
-        [--kitti-sample DIR]
+        [--train-variants fp32 cp bf16 cp+bf16] [--kitti-sample DIR]
 
 Defaults: the paper config (``configs/dfm/dfm_r34_8xb1-60e_kitti-3class.py``)
 and the lean config, one preceding frame, the paper's input (KITTI bottom
@@ -31,6 +31,11 @@ Every measurement runs in a fresh subprocess, so its peak memory is its own.
   gradient clipping) on a synthetic sample of the same shape: random
   texture frames, 6 car boxes, a 5 % sparse depth map. Forward stages as
   above.
+- Training variants (``--train-variants``, each its own column, with its
+  step-time and peak-memory ratio to ``fp32`` of the same config measured
+  in the same invocation): ``fp32``, ``cp`` (activation checkpointing,
+  ``model.with_cp=True``), ``bf16`` (``AutocastOptimWrapper``: bfloat16
+  autocast, float32 islands) and ``cp+bf16``.
 - Memory: on CPU the peak resident set size (``VmHWM``, reset through
   ``/proc/self/clear_refs`` at the start of each stage / run; where that is
   not possible, ``ru_maxrss``, the process's peak so far); on CUDA
@@ -73,6 +78,13 @@ STAGES = ('backbone', 'cost volume', '3D aggregation', 'lifting', 'BEV + head',
           'post-processing', 'other')
 PAPER_GPU = {'total': 0.32, 'cost volume': 0.012}
 RESULT_TAG = 'BENCHMARK_RESULT '
+#: training variants: activation checkpointing and bfloat16 autocast
+TRAIN_VARIANTS = {
+    'fp32': dict(with_cp=False, bf16=False),
+    'cp': dict(with_cp=True, bf16=False),
+    'bf16': dict(with_cp=False, bf16=True),
+    'cp+bf16': dict(with_cp=True, bf16=True),
+}
 #: The paper's optimizer, for configs without a schedule (model only)
 PAPER_OPTIM_WRAPPER = dict(
     type='OptimWrapper',
@@ -173,13 +185,22 @@ class StageProfiler:
         setattr(owner, name, timed)
 
     def _install(self, model) -> None:
+        # activation checkpointing re-runs forwards inside the backward
+        # pass: that time belongs to 'backward', the hooks stay quiet
 
         def pre(stage):
-            return lambda module, args: self.start(stage)
+
+            def hook(module, args):
+                if 'backward' not in self._open:
+                    self.start(stage)
+
+            return hook
 
         def post(stage, then: Optional[str] = None):
 
             def hook(module, args, output):
+                if 'backward' in self._open:
+                    return
                 self.stop(stage)
                 if then is not None:
                     self.start(then)
@@ -310,13 +331,14 @@ def _batch(results: dict, keys: List[str]):
     return pseudo_collate([Compose(transforms)(results)])
 
 
-def _build_model(config: str, device: torch.device):
+def _build_model(config: str, device: torch.device, with_cp: bool = False):
     from mmdet3d.registry import MODELS
     from mmengine.config import Config
     from mmengine.registry import init_default_scope
 
     init_default_scope('mmdet3d')
     cfg = Config.fromfile(config)
+    cfg.model.with_cp = with_cp
     torch.manual_seed(0)
     model = MODELS.build(cfg.model)
     # mmengine's initialization (its log goes to the worker's stdout): the
@@ -365,10 +387,12 @@ def train_worker(spec: dict) -> dict:
     from mmengine.optim import build_optim_wrapper
 
     device = torch.device(spec['device'])
-    cfg, model = _build_model(spec['config'], device)
+    cfg, model = _build_model(spec['config'], device, spec['with_cp'])
     model.train()
-    optim_wrapper = build_optim_wrapper(
-        model, cfg.get('optim_wrapper', PAPER_OPTIM_WRAPPER))
+    optim_cfg = copy.deepcopy(cfg.get('optim_wrapper', PAPER_OPTIM_WRAPPER))
+    if spec['bf16']:
+        optim_cfg.update(type='AutocastOptimWrapper', dtype='bfloat16')
+    optim_wrapper = build_optim_wrapper(model, optim_cfg)
     keys = ['img', 'gt_bboxes_3d', 'gt_labels_3d', 'depth_map', 'fg_mask']
     # the depth map is a post-augmentation key: the sample is made at the
     # padded size
@@ -381,7 +405,8 @@ def train_worker(spec: dict) -> dict:
         phases.clear()
         start = time.perf_counter()
         data = model.data_preprocessor(copy.copy(batch), True)
-        losses = model(**data, mode='loss')
+        with optim_wrapper.optim_context(model):
+            losses = model(**data, mode='loss')
         loss, _ = model.parse_losses(losses)
         profiler.sync()
         phases['forward'] = time.perf_counter() - start
@@ -638,6 +663,25 @@ def print_training(results: Dict[str, dict], args, device_name: str):
     print(_table(title, header, rows))
 
 
+def print_variant_ratios(results: Dict[str, dict], configs: Dict[str, str],
+                         variants: List[str]) -> None:
+    """Step time and peak memory of each variant relative to ``fp32`` of
+    the same config (measured in this invocation)."""
+    if 'fp32' not in variants:
+        return
+    for name in configs:
+        base = results[f'{name} fp32']['median']
+        for variant in variants:
+            if variant == 'fp32':
+                continue
+            med = results[f'{name} {variant}']['median']
+            print(f'  {name} {variant} / fp32: step time '
+                  f'{med["total"] / base["total"]:.2f}x, peak memory '
+                  f'{med["peak total"] / base["peak total"]:.2f}x '
+                  f'({med["peak total"]:.0f} MB vs '
+                  f'{base["peak total"]:.0f} MB)')
+
+
 def print_pipeline(result: dict) -> None:
     rows = [[name, f'{1000 * seconds:.1f}']
             for name, seconds in result['transforms'].items()]
@@ -673,6 +717,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         '--threads',
         type=int,
         help='torch intra-op threads (default: torch\'s)')
+    parser.add_argument(
+        '--train-variants',
+        nargs='+',
+        default=['fp32', 'cp'],
+        choices=list(TRAIN_VARIANTS),
+        help='training variants per config (default: fp32 cp)')
     parser.add_argument('--skip-inference', action='store_true')
     parser.add_argument('--skip-train', action='store_true')
     parser.add_argument('--skip-pipeline', action='store_true')
@@ -728,10 +778,16 @@ def main(argv=None) -> int:
         print()
     if not args.skip_train:
         results = {
-            name: _run_worker(dict(base, kind='train', config=path))
+            f'{name} {variant}':
+            _run_worker(
+                dict(
+                    base, kind='train', config=path,
+                    **TRAIN_VARIANTS[variant]))
             for name, path in configs.items()
+            for variant in args.train_variants
         }
         print_training(results, args, device_name)
+        print_variant_ratios(results, configs, args.train_variants)
         print()
     if not args.skip_pipeline:
         print_pipeline(

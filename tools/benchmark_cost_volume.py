@@ -37,8 +37,7 @@ import time
 import torch
 import torch.nn.functional as F
 
-from dfm.geometry import pixel_transform, sweep_grid
-from dfm.geometry.projection import sweep_grid_planar
+from dfm.geometry import pixel_transform, sweep_grid, sweep_grid_planar
 from dfm.models.cost_volume import SplitConv3d, TemporalCostVolume
 
 CHANNELS, HEIGHT, WIDTH, STRIDE = 32, 80, 312, 4

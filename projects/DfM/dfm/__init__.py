@@ -10,7 +10,8 @@ config):
 - on machines where mmdet3d's numba CUDA KITTI overlaps cannot run, installs
   an exact CPU implementation so mmdet3d's unchanged ``KittiMetric`` works.
 """
-from . import apis, datasets, evaluation, geometry, models, visualization
+from . import (apis, datasets, engine, evaluation, geometry, models,
+               visualization)
 from .evaluation import install_cpu_rotate_iou
 from .utils.checkpoint import register_checkpoint_safe_globals
 
@@ -19,5 +20,6 @@ install_cpu_rotate_iou()
 
 __version__ = '0.1.0'
 __all__ = [
-    'apis', 'datasets', 'evaluation', 'geometry', 'models', 'visualization'
+    'apis', 'datasets', 'engine', 'evaluation', 'geometry', 'models',
+    'visualization'
 ]

@@ -93,8 +93,8 @@ class DepthBins:
         """The config fields each child module of ``DfMDetector`` takes from
         this object, by the detector's attribute name (``'aggregation'``
         entries apply to each path)."""
-        volume = dict(min=self.min, max=self.max,
-                      num_bins=self.num_coarse_bins)
+        volume = dict(
+            min=self.min, max=self.max, num_bins=self.num_coarse_bins)
         return dict(
             cost_volume=dict(depth_cfg=volume, stride=self.stride),
             aggregation=dict(num_bins=self.num_coarse_bins),

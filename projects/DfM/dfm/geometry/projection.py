@@ -15,9 +15,6 @@ from typing import Sequence, Tuple
 import torch
 from torch import Tensor
 
-# sweep_grid_planar stays importable from here for models/cost_volume and
-# tools/benchmark_cost_volume.py until they import it from dfm.geometry
-from .reprojection import sweep_grid_planar  # noqa: F401
 from .validation import check_cam2img, check_hw, check_mat4, check_mat4_shape
 
 

@@ -109,8 +109,8 @@ class BatchGeometry:
         cam2img, img_shape, static, known = [], [], [], []
         for i, sample in enumerate(samples):
             mats = np.asarray(_meta(sample, i, 'cam2img'), dtype=np.float64)
-            if mats.ndim != 3 or mats.shape[1:] != (4, 4) or (len(mats) <
-                                                              num_frames):
+            if mats.ndim != 3 or mats.shape[1:] != (4, 4) or (len(mats)
+                                                              < num_frames):
                 raise ValueError(
                     'BatchGeometry: metainfo cam2img must be a list of one '
                     f'4x4 matrix per frame ({num_frames} used), got shape '
@@ -178,5 +178,4 @@ class BatchGeometry:
                              f'{expected}, got {tuple(cur2prev.shape)}')
         valid = torch.ones_like(
             self.pose_known) if warp_all_frames else self.pose_known
-        return replace(
-            self, warp_cur2prev=cur2prev.detach(), warp_valid=valid)
+        return replace(self, warp_cur2prev=cur2prev.detach(), warp_valid=valid)

@@ -57,8 +57,8 @@ def stack_pixel_maps(batch_data_samples: Sequence, key: str,
                              'keys must include depth_map and fg_mask for '
                              'training)')
         value = sample.get(key)
-        if value.dim() != 2 or value.shape[0] > img_hw[0] or (
-                value.shape[1] > img_hw[1]):
+        if value.dim() != 2 or value.shape[0] > img_hw[0] or (value.shape[1]
+                                                              > img_hw[1]):
             raise ValueError(
                 f'{key} of data sample {i} has shape {tuple(value.shape)}, '
                 f'expected (H, W) within the batch input {tuple(img_hw)}')

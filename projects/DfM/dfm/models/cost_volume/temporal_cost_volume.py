@@ -2,7 +2,7 @@
 
 For every current feature pixel and every candidate depth, the 3D point is
 reprojected into each preceding frame (``dfm.geometry.pixel_transform`` and
-``dfm.geometry.projection.sweep_grid_planar``, canonical space: the
+``dfm.geometry.reprojection.sweep_grid_planar``, canonical space: the
 per-frame ``cam2img`` already carry the image augmentation, see
 ``docs/conventions.md``) and the preceding features are gathered there with
 one ``F.grid_sample`` over all samples, frames and depths, reading the planar
@@ -24,8 +24,8 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import Tensor
 
-from ...geometry import depth_bin_centers, pixel_transform
-from ...geometry.projection import sweep_grid_planar
+from ...geometry import depth_bin_centers, pixel_transform, sweep_grid_planar
+from ..precision import autocast_disabled
 
 MatrixInput = Union[Tensor, Sequence]
 ShapeInput = Union[Sequence[int], Sequence[Sequence[int]]]
@@ -100,14 +100,13 @@ class TemporalCostVolume(BaseModule):
         """Number of candidate depths D."""
         return self.depths.numel()
 
-    def forward(
-            self,
-            cur_feats: Tensor,
-            prev_feats: Tensor,
-            cam2img: MatrixInput,
-            cur2prev: MatrixInput,
-            img_shape: Optional[ShapeInput] = None,
-            frame_valid: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+    def forward(self,
+                cur_feats: Tensor,
+                prev_feats: Tensor,
+                cam2img: MatrixInput,
+                cur2prev: MatrixInput,
+                img_shape: Optional[ShapeInput] = None,
+                frame_valid: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """Stereo volume and its validity.
 
         Args:
@@ -199,26 +198,29 @@ class TemporalCostVolume(BaseModule):
                                        cur2prev, self.stride)  # (B, N, 4, 4)
         valid_uv_max = self._valid_uv_max(img_shape, batch, height, width,
                                           device)
-        # the grid and the gather run in float32 (float64 for float64 feats)
+        # the grid and the gather run in float32 (float64 for float64
+        # feats), also under mixed precision
         sample_dtype = (
             torch.float64
             if prev_feats.dtype == torch.float64 else torch.float32)
-        grid, valid = sweep_grid_planar(
-            cur2prev_img,
-            self.depths.to(sample_dtype), (height, width), (height, width),
-            eps=self.eps,
-            valid_uv_max=valid_uv_max)  # (B, N, 2, D, h, w), (B, N, D, h, w)
         num_depths = self.num_depths
-        # (B * N, D * h, w, 2) view of the planar grid: no interleaving copy
-        grid = grid.reshape(batch * num_prev, 2, num_depths * height,
-                            width).permute(0, 2, 3, 1)
-        warped = F.grid_sample(
-            prev_feats.reshape(batch * num_prev, channels, height,
-                               width).to(sample_dtype),
-            grid,
-            mode='bilinear',
-            padding_mode='zeros',
-            align_corners=True)  # (B * N, C, D * h, w)
+        with autocast_disabled(device):
+            grid, valid = sweep_grid_planar(
+                cur2prev_img,
+                self.depths.to(sample_dtype), (height, width), (height, width),
+                eps=self.eps,
+                valid_uv_max=valid_uv_max)  # (B, N, 2, D, h, w), (B, N, ...)
+            # (B * N, D * h, w, 2) view of the planar grid: no interleaving
+            # copy
+            grid = grid.reshape(batch * num_prev, 2, num_depths * height,
+                                width).permute(0, 2, 3, 1)
+            warped = F.grid_sample(
+                prev_feats.reshape(batch * num_prev, channels, height,
+                                   width).to(sample_dtype),
+                grid,
+                mode='bilinear',
+                padding_mode='zeros',
+                align_corners=True)  # (B * N, C, D * h, w)
         warped = warped.view(batch, num_prev, channels, num_depths, height,
                              width).to(prev_feats.dtype)
         return warped, valid
@@ -271,8 +273,7 @@ class TemporalCostVolume(BaseModule):
         pixels, or None for the whole feature map."""
         if img_shape is None:
             return None
-        shapes = torch.as_tensor(
-            img_shape, dtype=torch.float64, device=device)
+        shapes = torch.as_tensor(img_shape, dtype=torch.float64, device=device)
         if tuple(shapes.shape) == (2, ):
             shapes = shapes.expand(batch, 2)
         if tuple(shapes.shape) != (batch, 2):

@@ -14,6 +14,7 @@ from torch import Tensor
 
 from ...geometry.box_frames import boxes_3d_to_2d
 from ...structures import camera_gt_instances
+from ..precision import autocast_disabled
 
 
 @MODELS.register_module()
@@ -69,6 +70,9 @@ class DfMATSSHead(ATSSHead):
             levels).
         """
         metas = [sample.metainfo for sample in batch_data_samples]
-        return self.loss_by_feat(*self(x),
-                                 self.gt_instances_2d(batch_data_samples,
-                                                      x[0].device), metas)
+        # box regression, GIoU and focal losses in float32 under autocast
+        outs = [[level.float() for level in out] for out in self(x)]
+        with autocast_disabled(x[0].device):
+            return self.loss_by_feat(
+                *outs, self.gt_instances_2d(batch_data_samples, x[0].device),
+                metas)

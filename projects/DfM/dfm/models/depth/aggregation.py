@@ -14,6 +14,8 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
+from ..activation_checkpoint import maybe_checkpoint
+
 VolumeInput = Union[Tensor, Tuple[Tensor, Tensor]]
 
 DEFAULT_NORM_CFG = dict(type='GN', num_groups=8)
@@ -289,6 +291,9 @@ class AggregationPath3D(BaseModule):
         norm_cfg: normalization config (mmcv); GroupNorm by default (batch
             invariant, works on CPU and in distributed runs).
         act_cfg: activation config (mmcv).
+        with_cp: recompute the activations of the stem + residual block and
+            of the hourglass in the backward pass instead of keeping them
+            (activation checkpointing; less memory, one more forward).
     """
 
     def __init__(self,
@@ -300,10 +305,12 @@ class AggregationPath3D(BaseModule):
                  depth_embedding: bool = False,
                  norm_cfg: Optional[dict] = DEFAULT_NORM_CFG,
                  act_cfg: Optional[dict] = DEFAULT_ACT_CFG,
+                 with_cp: bool = False,
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
         self.num_bins = num_bins
         self.out_channels = out_channels
+        self.with_cp = with_cp
         self.stem = PlaneSweepStem(
             in_channels,
             mid_channels,
@@ -324,9 +331,12 @@ class AggregationPath3D(BaseModule):
         Returns:
             ``(B, out_channels, D, h, w)``.
         """
-        x = self.res_block(self.stem(inputs))
-        x = x + self.hourglass(x)
+        x = maybe_checkpoint(self._stem_block, inputs, enabled=self.with_cp)
+        x = x + maybe_checkpoint(self.hourglass, x, enabled=self.with_cp)
         return self.out_conv(x)
+
+    def _stem_block(self, inputs: VolumeInput) -> Tensor:
+        return self.res_block(self.stem(inputs))
 
 
 @MODELS.register_module()
@@ -368,6 +378,13 @@ class DfMDualPathAggregation(BaseModule):
                                      f'stereo_path.{attr} ({stereo_v}) must '
                                      'match: the fusion blends the two '
                                      'volumes point-wise')
+
+    @property
+    def out_channels(self) -> int:
+        """Channels ``C_p`` of the output volumes (equal for both paths)."""
+        path = self.mono_path if self.mono_path is not None else \
+            self.stereo_path
+        return path.out_channels
 
     def forward(
         self,

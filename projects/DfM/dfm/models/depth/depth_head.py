@@ -32,6 +32,8 @@ from torch import Tensor, nn
 
 from dfm.geometry.depth_bins import depth_bin_centers
 from dfm.structures import stack_pixel_maps
+from ..activation_checkpoint import maybe_checkpoint
+from ..precision import autocast_disabled
 
 
 def interpolate_depth_bins(volume: Tensor, num_bins: int) -> Tensor:
@@ -166,6 +168,8 @@ class DfMDepthHead(BaseModule):
         loss_depth: config of the depth loss (e.g. ``DfMDepthLoss``); its
             ``depth_range`` and ``num_bins`` must be the head's. ``None``
             builds a head without :meth:`loss`.
+        with_cp: recompute the fine logits and the loss's intermediates in
+            the backward pass instead of keeping them.
     """
 
     def __init__(self,
@@ -176,8 +180,10 @@ class DfMDepthHead(BaseModule):
                  feat_stride: int = 4,
                  out_stride: int = 1,
                  loss_depth: Optional[dict] = None,
+                 with_cp: bool = False,
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
+        self.with_cp = with_cp
         if len(depth_range) != 2:
             raise ValueError(f'depth_range must be (d_min, d_max), got '
                              f'{depth_range}')
@@ -224,8 +230,10 @@ class DfMDepthHead(BaseModule):
 
     @staticmethod
     def coarse_distribution(coarse_logits: Tensor) -> Tensor:
-        """Softmax over the coarse bins: ``(B, D_c, h, w)``."""
-        return coarse_logits.softmax(dim=1)
+        """Softmax over the coarse bins: ``(B, D_c, h, w)``, float32 (also
+        under mixed precision)."""
+        with autocast_disabled(coarse_logits.device):
+            return coarse_logits.float().softmax(dim=1)
 
     def out_size(self, img_size: Sequence[int]) -> Tuple[int, int]:
         """``(H_o, W_o) = ceil(img_size / out_stride)``."""
@@ -277,7 +285,9 @@ class DfMDepthHead(BaseModule):
         Returns:
             ``(B, H, W)`` metres, inside ``depth_range``.
         """
-        depth = self.expected_depth(self.fine_logits(coarse_logits, img_size))
+        with autocast_disabled(coarse_logits.device):
+            depth = self.expected_depth(
+                self.fine_logits(coarse_logits.float(), img_size))
         img_h, img_w = int(img_size[0]), int(img_size[1])
         return resample_feature_map(
             depth.unsqueeze(1), (img_h, img_w), self.out_stride, 1).squeeze(1)
@@ -322,7 +332,20 @@ class DfMDepthHead(BaseModule):
                              f'{tuple(depth_map.shape)}')
         depth_map, fg_mask = downsample_depth_map(depth_map, fg_mask,
                                                   self.out_stride)
-        fine = self.fine_logits(coarse_logits,
-                                (depth_map.shape[-2] * self.out_stride,
-                                 depth_map.shape[-1] * self.out_stride))
-        return dict(loss_depth=self.loss_depth(fine, depth_map, fg_mask))
+        # the fine logits are the largest tensors of the model (D_f bins at
+        # the output stride): with_cp recomputes them in the backward pass
+        loss = maybe_checkpoint(
+            self._fine_loss,
+            coarse_logits,
+            depth_map,
+            fg_mask,
+            enabled=self.with_cp)
+        return dict(loss_depth=loss)
+
+    def _fine_loss(self, coarse_logits: Tensor, depth_map: Tensor,
+                   fg_mask: Optional[Tensor]) -> Tensor:
+        with autocast_disabled(coarse_logits.device):
+            fine = self.fine_logits(coarse_logits.float(),
+                                    (depth_map.shape[-2] * self.out_stride,
+                                     depth_map.shape[-1] * self.out_stride))
+            return self.loss_depth(fine, depth_map, fg_mask)

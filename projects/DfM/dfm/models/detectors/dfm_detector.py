@@ -1,39 +1,22 @@
 """DfM: monocular 3D object detection with depth from motion (ECCV 2022).
 
-The network of the paper (§4 and the appendix "Network Architecture") for
-any batch size; ``docs/architecture.md`` shows which module owns each step:
+The network of the paper (§4, appendix "Network Architecture") for any batch
+size, wired in the paper's order; ``docs/architecture.md`` names the module
+that owns each step: batch geometry (``BatchGeometry``) -> 2D backbone and
+neck on all ``B * (N + 1)`` frames -> optional ego-motion (``PoseFreeHead``:
+``'pose_free'`` or ``'refine'``; the cost volume warps with the detached
+prediction) -> temporal cost volume -> dual-path 3D aggregation, mono/stereo
+fusion, depth head -> lifting of ``concat(sem x depth, P_geo)`` to voxels,
+height into channels, BEV hourglass -> anchor head.
 
-1. the geometry of the batch (:class:`~dfm.structures.BatchGeometry`), read
-   and validated once from the metainfo;
-2. a shared 2D backbone + neck on all ``B * (N + 1)`` frames: ``geo``
-   (B, 32, h, w) of every frame for matching and ``sem`` (and its pyramid)
-   of the current frames, ``h, w = ceil(H / 4), ceil(W / 4)``;
-3. optionally the ego-motion (``pose_head``, paper §4.4): ``'pose_free'``
-   predicts ``cur2prev`` (no pose read at test time), ``'refine'``
-   corrects the given one; the cost volume warps with the detached
-   prediction, so only the pose losses train the head;
-4. the temporal cost volume (``TemporalCostVolume``) warps the preceding
-   ``geo`` to every coarse depth and averages the frames valid there;
-5. dual-path 3D aggregation -> ``P_mono``, ``P_stereo`` (B, C_p, D, h, w),
-   mono/stereo fusion, depth head -> coarse depth logits (B, D, h, w);
-6. lifting ``concat(sem x softmax(logits), P_geo)`` to the voxels of the
-   BEV frame, 3D convs with height into channels, BEV hourglass, anchor
-   head (which converts camera boxes to the BEV frame and back itself).
-
-Special cases: with a static camera every depth reprojects a pixel onto
-itself and the stereo volume carries no depth signal (the fusion can fall
-back on the monocular path); a ``pose_valid=False`` frame (unknown pose,
-identity placeholder) is left out of the average at every depth. All
-values stay finite.
-
-The depth discretization is defined once, by ``depth_bins``
-(:class:`~dfm.geometry.DepthBins`), and handed to the cost volume, the
-aggregation, the fusion, the depth head, its loss and the lifting; the
-channel counts between the parts are derived here.
+A static camera gives a stereo volume without depth signal (the fusion can
+fall back on the monocular path); a ``pose_valid=False`` frame (unknown
+pose, identity placeholder) is left out of the cost volume's average at
+every depth. The depth discretization (``model.depth_bins``) and the
+channel counts between the parts are set once here (``part_configs``).
 """
 from typing import Dict, Optional
 
-import numpy as np
 import torch
 from mmdet3d.models.detectors import Base3DDetector
 from mmdet3d.registry import MODELS
@@ -43,26 +26,8 @@ from torch import Tensor
 
 from ...geometry.depth_bins import DepthBins
 from ...structures import BatchGeometry
-from ..pose.photometric import denormalize_images
-
-
-def _fill(cfg: dict, values: dict, owner: str) -> dict:
-    """``cfg`` with ``values`` filled in; a field the config already sets to
-    another value raises (the parts would disagree)."""
-    cfg = dict(cfg)
-    for key, value in values.items():
-        if key in cfg and cfg[key] is not None:
-            given = cfg[key]
-            same = dict(given) == value if isinstance(value, dict) else (
-                np.asarray(given, dtype=float).tolist() == np.asarray(
-                    value, dtype=float).tolist())
-            if not same:
-                raise ValueError(
-                    f'DfMDetector: {owner}.{key} is {given}, but the '
-                    f'detector derives {value} (from depth_bins or the '
-                    'feeding module); remove the field or make them agree')
-        cfg[key] = value
-    return cfg
+from ..activation_checkpoint import maybe_checkpoint
+from .part_configs import check_anchor_ranges, fill_cfg, prepare_part_cfgs
 
 
 @MODELS.register_module()
@@ -93,6 +58,10 @@ class DfMDetector(Base3DDetector):
             ``'refine'``) on the last backbone stage.
         aux_2d_head (dict, optional): ``DfMATSSHead`` on the current frame's
             semantic pyramid, trained on the projected 3D boxes.
+        with_cp (bool): Activation checkpointing of the heavy stages
+            (backbone blocks, each path's stem and hourglass, the fine depth
+            loss, lifting + voxel convs, BEV hourglass): same gradients,
+            less memory, about one more forward. Defaults to False.
         train_cfg (dict, optional): Training config of ``bbox_head``.
         test_cfg (dict, optional): Test config of ``bbox_head`` (NMS).
         data_preprocessor (dict, optional): e.g. ``Det3DDataPreprocessor``.
@@ -113,6 +82,7 @@ class DfMDetector(Base3DDetector):
                  cost_volume: OptConfigType = None,
                  pose_head: OptConfigType = None,
                  aux_2d_head: OptConfigType = None,
+                 with_cp: bool = False,
                  train_cfg: OptConfigType = None,
                  test_cfg: OptConfigType = None,
                  data_preprocessor: OptConfigType = None,
@@ -128,49 +98,41 @@ class DfMDetector(Base3DDetector):
             raise ValueError("DfMDetector: mode 'mono_only' uses no "
                              'ego-motion: pose_head must be None')
         self.depth_bins = DepthBins(**(depth_bins or {}))
-        bins = self.depth_bins.child_overrides()
-        paths = dict(aggregation)
-        if self.mode == 'mono_only':
-            paths['stereo_path'] = None
-        elif self.mode == 'stereo_only':
-            paths['mono_path'] = None
-        for name in ('mono_path', 'stereo_path'):
-            if paths.get(name) is not None:
-                paths[name] = _fill(paths[name], bins['aggregation'],
-                                    f'aggregation.{name}')
-        self.backbone = MODELS.build(backbone)
+        self.with_cp = with_cp
+        cfgs = prepare_part_cfgs(
+            dict(
+                backbone=backbone,
+                cost_volume=cost_volume if self.with_stereo else None,
+                aggregation=aggregation,
+                fusion=fusion,
+                depth_head=depth_head,
+                voxel_lifting=voxel_lifting,
+                bev_backbone=bev_backbone), self.depth_bins, self.mode,
+            with_cp)
+        self.backbone = MODELS.build(cfgs['backbone'])
         self.neck = MODELS.build(neck)
         self.cost_volume = MODELS.build(
-            _fill(cost_volume, bins['cost_volume'],
-                  'cost_volume')) if self.with_stereo else None
-        self.aggregation = MODELS.build(paths)
-        path_channels = next(p for p in (self.aggregation.mono_path,
-                                         self.aggregation.stereo_path)
-                             if p is not None).out_channels
+            cfgs['cost_volume']) if self.with_stereo else None
+        self.aggregation = MODELS.build(cfgs['aggregation'])
+        path_channels = self.aggregation.out_channels
         self.fusion = MODELS.build(
-            _fill(fusion, dict(bins['fusion'], in_channels=path_channels),
-                  'fusion'))
-        depth_head = _fill(depth_head, bins['depth_head'], 'depth_head')
-        if depth_head.get('loss_depth') is not None:
-            depth_head['loss_depth'] = _fill(depth_head['loss_depth'],
-                                             bins['loss_depth'],
-                                             'depth_head.loss_depth')
-        self.depth_head = MODELS.build(depth_head)
-        self.voxel_lifting = MODELS.build(
-            _fill(voxel_lifting, bins['voxel_lifting'], 'voxel_lifting'))
+            fill_cfg(cfgs['fusion'], dict(in_channels=path_channels),
+                     'fusion'))
+        self.depth_head = MODELS.build(cfgs['depth_head'])
+        self.voxel_lifting = MODELS.build(cfgs['voxel_lifting'])
         self.voxel_to_bev = MODELS.build(
-            _fill(voxel_to_bev,
-                  dict(in_channels=self.neck.sem_channels[-1] +
-                       path_channels), 'voxel_to_bev'))
+            fill_cfg(
+                voxel_to_bev,
+                dict(in_channels=self.neck.sem_channels[-1] + path_channels),
+                'voxel_to_bev'))
         self.bev_backbone = MODELS.build(
-            _fill(bev_backbone,
-                  dict(in_channels=self.voxel_to_bev.out_channels),
-                  'bev_backbone'))
+            fill_cfg(cfgs['bev_backbone'],
+                     dict(in_channels=self.voxel_to_bev.out_channels),
+                     'bev_backbone'))
         self.bbox_head = MODELS.build(
-            _fill(
+            fill_cfg(
                 dict(bbox_head, train_cfg=train_cfg, test_cfg=test_cfg),
-                dict(in_channels=self.bev_backbone.out_channels),
-                'bbox_head'))
+                dict(in_channels=self.bev_backbone.out_channels), 'bbox_head'))
         self.aux_2d_head = None
         if aux_2d_head is not None:
             if self.neck.sem_pyramid is None:
@@ -186,18 +148,8 @@ class DfMDetector(Base3DDetector):
             pose_head) if pose_head is not None else None
         self.train_cfg = train_cfg
         self.test_cfg = test_cfg
-        self._check_anchor_ranges()
-
-    def _check_anchor_ranges(self) -> None:
-        """Anchors must sit on the BEV cell centres of the voxel grid."""
-        pcr = self.voxel_lifting.point_cloud_range
-        for anchor_range in self.bbox_head.prior_generator.ranges:
-            if not np.allclose([anchor_range[i] for i in (0, 1, 3, 4)],
-                               [pcr[i] for i in (0, 1, 3, 4)]):
-                raise ValueError(
-                    f'DfMDetector: anchor range {anchor_range} must span '
-                    f'the voxel grid {pcr} in x and y (anchors on the BEV '
-                    'cell centres)')
+        check_anchor_ranges(self.bbox_head.prior_generator.ranges,
+                            self.voxel_lifting.point_cloud_range)
 
     @property
     def pose_free(self) -> bool:
@@ -237,7 +189,9 @@ class DfMDetector(Base3DDetector):
                              f'{len(batch_data_samples)} data samples')
         used = num_frames if self.with_stereo else 1
         geometry = BatchGeometry.from_data_samples(
-            batch_data_samples, used, imgs.device,
+            batch_data_samples,
+            used,
+            imgs.device,
             require_pose=not self.pose_free)
         frames = imgs[:, :used].flatten(0, 1)  # (B * F, 3, H, W)
         backbone_feats = self.backbone(frames)
@@ -271,11 +225,14 @@ class DfMDetector(Base3DDetector):
         depth_prob = self.depth_head.coarse_distribution(depth_logits)
 
         p_geo = p_stereo if p_stereo is not None else p_mono
-        volume = torch.cat(
-            [feats['sem'].unsqueeze(2) * depth_prob.unsqueeze(1), p_geo],
-            dim=1)
-        voxels = self.voxel_lifting(volume, geometry.cam2img[:, 0])
-        bev = self.bev_backbone(self.voxel_to_bev(voxels))
+        bev = self.bev_backbone(
+            maybe_checkpoint(
+                self._lift,
+                feats['sem'],
+                depth_prob,
+                p_geo,
+                geometry.cam2img[:, 0],
+                enabled=self.with_cp))
         return dict(
             bev=bev,
             depth_logits=depth_logits,
@@ -287,6 +244,14 @@ class DfMDetector(Base3DDetector):
             pose=pose,
             img_hw=tuple(imgs.shape[-2:]),
             geometry=geometry)
+
+    def _lift(self, sem: Tensor, depth_prob: Tensor, p_geo: Tensor,
+              cam2img: Tensor) -> Tensor:
+        """``concat(sem x depth_prob, p_geo)`` (B, C, D, h, w) sampled at
+        the voxels and reduced to BEV features (B, C_v, ny, nx)."""
+        volume = torch.cat([sem.unsqueeze(2) * depth_prob.unsqueeze(1), p_geo],
+                           dim=1)
+        return self.voxel_to_bev(self.voxel_lifting(volume, cam2img))
 
     def loss(self, batch_inputs_dict: dict, batch_data_samples: SampleList,
              **kwargs) -> dict:
@@ -313,36 +278,28 @@ class DfMDetector(Base3DDetector):
         return losses
 
     def _pose_losses(self, imgs: Tensor, feats: dict) -> Dict[str, Tensor]:
-        """Losses of the pose head; its photometric loss gets the frames
-        (normalization undone) and the current frame's predicted depth at
-        image resolution."""
+        """Losses of the pose head, with the current frame's predicted depth
+        at image resolution for its photometric loss."""
         photometric = self.pose_head.loss_photometric_cfg
-        imgs_rgb = depth = None
+        depth = None
         if photometric is not None:
             with torch.set_grad_enabled(not photometric['detach_depth']):
                 depth = self.depth_head.predict_depth_map(
                     feats['depth_logits'], feats['img_hw'])
-            num_frames = feats['geometry'].cam2img.shape[1]
-            preprocessor = self.data_preprocessor
-            imgs_rgb = denormalize_images(imgs[:, :num_frames],
-                                          preprocessor.mean.flatten().tolist(),
-                                          preprocessor.std.flatten().tolist())
-        return self.pose_head.loss_from_geometry(feats['pose'],
-                                                 feats['geometry'], imgs_rgb,
-                                                 depth)
+        return self.pose_head.loss_from_geometry(
+            feats['pose'], feats['geometry'], imgs, depth,
+            (self.data_preprocessor.mean, self.data_preprocessor.std))
 
     def predict(self, batch_inputs_dict: dict, batch_data_samples: SampleList,
                 **kwargs) -> SampleList:
         """Detections and depth of a batch.
 
         Returns:
-            list[Det3DDataSample]: The input samples with
-            ``pred_instances_3d`` (``bboxes_3d`` CameraInstance3DBoxes in the
-            sample's camera frame, ``scores_3d``, ``labels_3d``), an empty
-            ``pred_instances``, ``pred_depth_map`` (H, W), unless the fusion
-            is 'shared', ``pred_fusion_weight`` (h, w), cropped to each
-            sample's ``img_shape``, and with a pose head ``pred_cur2prev``
-            (N, 4, 4) float64.
+            list[Det3DDataSample]: The samples with ``pred_instances_3d``
+            (camera boxes, ``scores_3d``, ``labels_3d``), ``pred_depth_map``
+            (H, W), ``pred_fusion_weight`` (h, w) (not for the 'shared'
+            fusion), cropped to ``img_shape``, and with a pose head
+            ``pred_cur2prev`` (N, 4, 4) float64.
         """
         feats = self.extract_feat(batch_inputs_dict, batch_data_samples)
         results = self.bbox_head.predict((feats['bev'], ), batch_data_samples)
@@ -372,11 +329,10 @@ class DfMDetector(Base3DDetector):
         """Network outputs without post-processing.
 
         Returns:
-            dict: ``cls_scores``, ``bbox_preds``, ``dir_cls_preds`` (lists
-            over BEV levels, each (B, A * K, ny, nx)), ``depth_logits``
-            (B, D, h, w), ``fusion_weight`` (B, D, h, w) or None, with the
-            auxiliary head ``outs_2d`` (its forward outputs) and with a
-            pose head ``cur2prev`` (B, N, 4, 4).
+            dict: ``cls_scores``, ``bbox_preds``, ``dir_cls_preds`` (per BEV
+            level, (B, A * K, ny, nx)), ``depth_logits`` and
+            ``fusion_weight`` (B, D, h, w), ``outs_2d`` (auxiliary head) and
+            ``cur2prev`` (B, N, 4, 4) (pose head).
         """
         feats = self.extract_feat(batch_inputs_dict, batch_data_samples)
         cls_scores, bbox_preds, dir_cls_preds = self.bbox_head(

@@ -5,6 +5,8 @@ from mmcv.cnn import ConvModule
 from mmdet3d.registry import MODELS
 from torch import Tensor, nn
 
+from ..activation_checkpoint import maybe_checkpoint
+
 
 @MODELS.register_module()
 class VoxelToBEV(nn.Module):
@@ -70,13 +72,17 @@ class BEVHourglass(nn.Module):
         in_channels: input BEV channels.
         channels: working channels (output has this many).
         norm_cfg: 2D norm layer.
+        with_cp: recompute the activations in the backward pass instead of
+            keeping them (activation checkpointing).
     """
 
     def __init__(self,
                  in_channels: int,
                  channels: int,
-                 norm_cfg: Optional[dict] = None) -> None:
+                 norm_cfg: Optional[dict] = None,
+                 with_cp: bool = False) -> None:
         super().__init__()
+        self.with_cp = with_cp
         norm_cfg = norm_cfg or dict(type='BN')
 
         def conv(cin, cout, stride=1):
@@ -118,6 +124,9 @@ class BEVHourglass(nn.Module):
         if bev.shape[-2] % 4 or bev.shape[-1] % 4:
             raise ValueError('BEVHourglass needs H and W divisible by 4, got '
                              f'{tuple(bev.shape[-2:])}')
+        return maybe_checkpoint(self._forward, bev, enabled=self.with_cp)
+
+    def _forward(self, bev: Tensor) -> Tensor:
         x0 = self.stem(bev)
         x1 = self.down1(x0)
         x2 = self.down2(x1)

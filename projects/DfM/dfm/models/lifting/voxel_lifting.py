@@ -25,6 +25,7 @@ from torch import Tensor, nn
 
 from ...geometry.box_frames import BEV2CAM
 from ...geometry.projection import pixels_to_grid, project_points
+from ..precision import autocast_disabled
 
 # Grid value for samples that must read zeros (outside every volume axis).
 _OUTSIDE = -2.0
@@ -158,9 +159,13 @@ class StereoVolumeToVoxel(nn.Module):
         grid = stereo_to_voxel_grid(self.centers_cam, cam2img,
                                     tuple(volume.shape[-2:]), self.stride,
                                     self.depth_range)
-        return F.grid_sample(
-            volume,
-            grid.to(volume.dtype),
-            mode='bilinear',
-            padding_mode='zeros',
-            align_corners=True)
+        # the sampling positions stay float32 under mixed precision
+        dtype = torch.float64 if volume.dtype == torch.float64 else \
+            torch.float32
+        with autocast_disabled(volume.device):
+            return F.grid_sample(
+                volume.to(dtype),
+                grid.to(dtype),
+                mode='bilinear',
+                padding_mode='zeros',
+                align_corners=True)

@@ -49,6 +49,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ...geometry import pixel_transform, warp_grid
+from ..precision import autocast_disabled
 
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
@@ -342,12 +343,15 @@ def edge_aware_smoothness(depth: Tensor,
             (grad_disp_y * torch.exp(-grad_img_y)).mean())
 
 
-def photometric_losses(imgs: Optional[Tensor], depth: Optional[Tensor],
-                       cam2img: Optional[Tensor], cur2prev: Tensor,
-                       frame_weight: Tensor, cfg: dict,
-                       depth_mask: Optional[Tensor] = None,
-                       img_shape: Optional[Tensor] = None
-                       ) -> Dict[str, Tensor]:
+def photometric_losses(
+        imgs: Optional[Tensor],
+        depth: Optional[Tensor],
+        cam2img: Optional[Tensor],
+        cur2prev: Tensor,
+        frame_weight: Tensor,
+        cfg: dict,
+        depth_mask: Optional[Tensor] = None,
+        img_shape: Optional[Tensor] = None) -> Dict[str, Tensor]:
     """The pose head's self-supervised losses: :func:`photometric_loss` of
     the preceding frames synthesized with ``cur2prev`` and ``depth`` and,
     with ``smooth_weight > 0``, :func:`edge_aware_smoothness` of the depth.
@@ -376,19 +380,23 @@ def photometric_losses(imgs: Optional[Tensor], depth: Optional[Tensor],
         raise ValueError(f'imgs: expected ({batch}, {num_prev + 1}, 3, H, '
                          f'W), got {getattr(imgs, "shape", None)}')
     warp_depth = depth.detach() if cfg['detach_depth'] else depth
-    loss, _ = photometric_loss(
-        imgs[:, 0],
-        imgs[:, 1:],
-        warp_depth,
-        torch.as_tensor(cam2img, device=imgs.device).double(),
-        cur2prev,
-        frame_mask=frame_weight,
-        pixel_mask=depth_mask,
-        img_shape=img_shape,
-        alpha=cfg['alpha'],
-        automask=cfg['automask'])
-    losses = dict(loss_photometric=cfg['loss_weight'] * loss)
-    if cfg['smooth_weight'] > 0:
-        losses['loss_smooth'] = cfg['smooth_weight'] * \
-            edge_aware_smoothness(depth, imgs[:, 0])
+    # image synthesis and SSIM in float32 under mixed precision
+    with autocast_disabled(imgs.device):
+        imgs, depth, warp_depth = imgs.float(), depth.float(), \
+            warp_depth.float()
+        loss, _ = photometric_loss(
+            imgs[:, 0],
+            imgs[:, 1:],
+            warp_depth,
+            torch.as_tensor(cam2img, device=imgs.device).double(),
+            cur2prev,
+            frame_mask=frame_weight,
+            pixel_mask=depth_mask,
+            img_shape=img_shape,
+            alpha=cfg['alpha'],
+            automask=cfg['automask'])
+        losses = dict(loss_photometric=cfg['loss_weight'] * loss)
+        if cfg['smooth_weight'] > 0:
+            losses['loss_smooth'] = cfg['smooth_weight'] * \
+                edge_aware_smoothness(depth, imgs[:, 0])
     return losses

@@ -63,7 +63,7 @@ from torch import Tensor, nn
 from ...geometry import (check_rigid, euler_to_matrix, pose_matrix,
                          quaternion_to_matrix)
 from ...structures import BatchGeometry
-from .photometric import photometric_losses
+from .photometric import denormalize_images, photometric_losses
 from .pose_loss import pose_l1_loss
 
 _LOSS_POSE_KEYS = {'translation_weight', 'rotation_weight'}
@@ -368,9 +368,8 @@ class PoseFreeHead(BaseModule):
         return self.loss_by_feat(pred, cur2prev_pred, **kwargs)
 
     def predict_geometry(
-            self, backbone_feats: Tensor,
-            geometry: BatchGeometry) -> Tuple[Dict[str, Tensor],
-                                              BatchGeometry]:
+            self, backbone_feats: Tensor, geometry: BatchGeometry
+    ) -> Tuple[Dict[str, Tensor], BatchGeometry]:
         """The pose of a detector's batch and the geometry warping with it.
 
         Args:
@@ -393,12 +392,14 @@ class PoseFreeHead(BaseModule):
         return dict(pred, cur2prev_pred=cur2prev), \
             geometry.with_predicted_pose(cur2prev, self.mode == 'pose_free')
 
-    def loss_from_geometry(self,
-                           pred: Dict[str, Tensor],
-                           geometry: BatchGeometry,
-                           imgs: Optional[Tensor] = None,
-                           depth: Optional[Tensor] = None
-                           ) -> Dict[str, Tensor]:
+    def loss_from_geometry(
+        self,
+        pred: Dict[str, Tensor],
+        geometry: BatchGeometry,
+        imgs: Optional[Tensor] = None,
+        depth: Optional[Tensor] = None,
+        normalization: Optional[Tuple[Tensor, Tensor]] = None
+    ) -> Dict[str, Tensor]:
         """:meth:`loss_by_feat` of a :meth:`predict_geometry` output.
 
         The L1 target is metainfo ``cur2prev_exact`` when every sample has
@@ -408,8 +409,11 @@ class PoseFreeHead(BaseModule):
         Args:
             pred: output of :meth:`predict_geometry`.
             geometry: the batch's geometry.
-            imgs: ``(B, N+1, 3, H, W)`` RGB in ``[0, 1]`` (photometric loss).
+            imgs: ``(B, F, 3, H, W)`` images (at least the ``N + 1`` used
+                frames) normalized by ``normalization`` (photometric loss).
             depth: ``(B, H, W)`` current depth (photometric loss).
+            normalization: the data preprocessor's ``(mean, std)``, undone
+                to give RGB in ``[0, 1]``.
 
         Returns:
             dict: the losses of :meth:`loss_by_feat`.
@@ -424,6 +428,10 @@ class PoseFreeHead(BaseModule):
                     'PoseFreeHead: loss_pose needs a target pose: metainfo '
                     'cur2prev_exact (or, in pose_free mode, cur2prev) for '
                     'every sample')
+        if imgs is not None:
+            mean, std = (v.flatten().tolist() for v in normalization)
+            imgs = denormalize_images(imgs[:, :geometry.cam2img.shape[1]],
+                                      mean, std)
         return self.loss_by_feat(
             pred,
             pred['cur2prev_pred'],

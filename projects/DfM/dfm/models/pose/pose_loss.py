@@ -34,9 +34,8 @@ def final_rotation_param(pred: Dict[str, Tensor], cur2prev_pred: Tensor,
 
 
 def pose_l1_loss(pred: Dict[str, Tensor], cur2prev_pred: Tensor,
-                 gt_cur2prev: Tensor, given: Optional[Tensor],
-                 weight: Tensor, cfg: dict, rotation: str,
-                 mode: str) -> Dict[str, Tensor]:
+                 gt_cur2prev: Tensor, given: Optional[Tensor], weight: Tensor,
+                 cfg: dict, rotation: str, mode: str) -> Dict[str, Tensor]:
     """``loss_pose_translation`` (L1 of the translation) and
     ``loss_pose_rotation`` (L1 of the unit quaternion, the smaller of ``|q -
     q*|`` and ``|q + q*|``; in Euler mode of the angles, differences wrapped

@@ -12,7 +12,7 @@ Regenerate (only when a change *should* alter the outputs, and say so in
 the commit)::
 
     PYTHONPATH=projects/DfM python \
-        tests/test_models/test_detectors/frozen_reference.py
+        tests/frozen_reference.py
 
 which writes ``tests/data/frozen_detector_outputs.json``.
 """
@@ -29,7 +29,7 @@ from mmengine.config import Config
 from mmengine.registry import init_default_scope
 from mmengine.structures import InstanceData
 
-REPO = Path(__file__).resolve().parents[3]
+REPO = Path(__file__).resolve().parents[1]
 TINY_CONFIG = REPO / 'configs' / '_base_' / 'models' / 'dfm_tiny_synthetic.py'
 PAPER_CONFIG = REPO / 'configs' / 'dfm' / 'dfm_r34_8xb1-60e_kitti-3class.py'
 FROZEN_FILE = REPO / 'tests' / 'data' / 'frozen_detector_outputs.json'

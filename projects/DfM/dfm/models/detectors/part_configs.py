@@ -1,0 +1,101 @@
+"""The configs of ``DfMDetector``'s parts, completed from the detector's own
+settings: one depth discretization (``DepthBins``), the fusion mode (which
+aggregation paths exist), activation checkpointing, and the channel counts
+one part feeds the next."""
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+
+from ...geometry.depth_bins import DepthBins
+
+#: the parts that take ``with_cp=True`` from ``DfMDetector(with_cp=True)``
+#: (the detector checkpoints its lifting step itself)
+CHECKPOINTED_PARTS = ('backbone', 'depth_head', 'bev_backbone')
+
+
+def fill_cfg(cfg: dict, values: dict, owner: str) -> dict:
+    """``cfg`` with ``values`` filled in.
+
+    Args:
+        cfg (dict): A part's config.
+        values (dict): The fields the detector derives for it.
+        owner (str): The part's name, for the error message.
+
+    Returns:
+        dict: A new config.
+
+    Raises:
+        ValueError: The config already sets a field to another value (the
+            parts would disagree).
+    """
+    cfg = dict(cfg)
+    for key, value in values.items():
+        if key in cfg and cfg[key] is not None:
+            given = cfg[key]
+            same = dict(given) == value if isinstance(
+                value, dict) else (np.asarray(given, dtype=float).tolist()
+                                   == np.asarray(value, dtype=float).tolist())
+            if not same:
+                raise ValueError(
+                    f'DfMDetector: {owner}.{key} is {given}, but the '
+                    f'detector derives {value} (from depth_bins or the '
+                    'feeding module); remove the field or make them agree')
+        cfg[key] = value
+    return cfg
+
+
+def prepare_part_cfgs(cfgs: Dict[str, Optional[dict]], bins: DepthBins,
+                      mode: str, with_cp: bool) -> Dict[str, Optional[dict]]:
+    """Fill the depth bins and ``with_cp`` into the parts' configs and drop
+    the aggregation path a single-path ``mode`` does not use.
+
+    Args:
+        cfgs (dict): Configs by the detector's attribute name (``backbone``,
+            ``cost_volume``, ``aggregation``, ``fusion``, ``depth_head``,
+            ``voxel_lifting``, ``bev_backbone``, ...); None: not built.
+        bins (DepthBins): The model's depth discretization.
+        mode (str): ``'fused'``, ``'mono_only'`` or ``'stereo_only'``.
+        with_cp (bool): Activation checkpointing of the heavy parts.
+
+    Returns:
+        dict: New configs, by the same names.
+    """
+    overrides = bins.child_overrides()
+    if with_cp:
+        overrides['aggregation'] = dict(overrides['aggregation'], with_cp=True)
+    out = dict(cfgs)
+    for name in CHECKPOINTED_PARTS:
+        if with_cp and out.get(name) is not None:
+            out[name] = dict(out[name], with_cp=True)
+    for name in ('cost_volume', 'fusion', 'voxel_lifting', 'depth_head'):
+        if out.get(name) is not None:
+            out[name] = fill_cfg(out[name], overrides[name], name)
+    head = out['depth_head']
+    if head.get('loss_depth') is not None:
+        head['loss_depth'] = fill_cfg(head['loss_depth'],
+                                      overrides['loss_depth'],
+                                      'depth_head.loss_depth')
+    paths = dict(out['aggregation'])
+    if mode == 'mono_only':
+        paths['stereo_path'] = None
+    elif mode == 'stereo_only':
+        paths['mono_path'] = None
+    for name in ('mono_path', 'stereo_path'):
+        if paths.get(name) is not None:
+            paths[name] = fill_cfg(paths[name], overrides['aggregation'],
+                                   f'aggregation.{name}')
+    out['aggregation'] = paths
+    return out
+
+
+def check_anchor_ranges(anchor_ranges: Sequence[Sequence[float]],
+                        point_cloud_range: Sequence[float]) -> None:
+    """Raise ``ValueError`` unless every anchor range spans the voxel grid
+    in x and y (anchors on the BEV cell centres)."""
+    for anchor_range in anchor_ranges:
+        if not np.allclose([anchor_range[i] for i in (0, 1, 3, 4)],
+                           [point_cloud_range[i] for i in (0, 1, 3, 4)]):
+            raise ValueError(
+                f'DfMDetector: anchor range {anchor_range} must span the '
+                f'voxel grid {point_cloud_range} in x and y (anchors on the '
+                'BEV cell centres)')

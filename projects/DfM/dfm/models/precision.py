@@ -1,0 +1,19 @@
+"""Float32 islands under mixed precision."""
+from contextlib import contextmanager
+
+import torch
+
+
+@contextmanager
+def autocast_disabled(device: torch.device):
+    """Run the block without autocast on ``device``'s type (a no-op outside
+    an autocast region): sampling grids, softmax distributions, losses and
+    box overlaps must see float32 (bfloat16 keeps 8 mantissa bits: a
+    normalized grid coordinate would move by up to half a pixel per 128
+    pixels).
+
+    Args:
+        device (torch.device): The device of the tensors of the block.
+    """
+    with torch.autocast(device_type=device.type, enabled=False):
+        yield
