@@ -8,6 +8,7 @@ import textwrap
 
 import numpy as np
 import pytest
+import shapely
 from shapely.geometry import Polygon
 
 from dfm.evaluation import (cuda_rotate_iou_usable, install_cpu_rotate_iou,
@@ -274,3 +275,96 @@ def test_matches_mmdet3d_kernel_under_numba_simulator():
     nonzero, err = out.split('NONZERO')[-1].split('ERR')
     assert int(nonzero) >= 10
     assert float(err) < 1e-5
+
+
+def kernel_corners(boxes):
+    """``(N, 4, 2)`` corners of boxes in the kernel's convention (see
+    :func:`kernel_polygon`), vectorized."""
+    cx, cy, dx, dy, angle = (boxes[:, i:i + 1] for i in range(5))
+    c, s = np.cos(angle), np.sin(angle)
+    a = np.array([-0.5, -0.5, 0.5, 0.5]) * dx
+    b = np.array([-0.5, 0.5, 0.5, -0.5]) * dy
+    return np.stack([cx + a * c + b * s, cy - a * s + b * c], axis=-1)
+
+
+def paired_boxes(rng, num):
+    """``num`` boxes and ``num`` partners, one case per fifth of them:
+    identical, nested (a smaller box turned anywhere inside), touching
+    along an edge (the partner shifted by exactly the two half sizes along
+    the box's local x axis), near-parallel (angle 1e-6 rad off and shifted
+    a little) and a random neighbour."""
+    boxes = random_boxes(rng, num)
+    partners = boxes.copy()
+    case = np.arange(num) % 5
+    c, s = np.cos(boxes[:, 4]), np.sin(boxes[:, 4])
+    # nested: a box of at most 0.3 x the smaller side, anywhere inside
+    nested = case == 1
+    side = 0.3 * boxes[nested, 2:4].min(1)
+    partners[nested, 2:4] = side[:, None] * rng.uniform(0.3, 1, (len(side), 2))
+    partners[nested, 4] = rng.uniform(-np.pi, np.pi, len(side))
+    local = rng.uniform(-0.2, 0.2, (len(side), 2)) * boxes[nested, 2:4]
+    partners[nested, 0] += local[:, 0] * c[nested] + local[:, 1] * s[nested]
+    partners[nested, 1] += -local[:, 0] * s[nested] + local[:, 1] * c[nested]
+    # touching: local x offset (dx + dx') / 2, same angle and dy
+    touching = case == 2
+    partners[touching, 2] = rng.uniform(0.3, 4, touching.sum())
+    shift = 0.5 * (boxes[touching, 2] + partners[touching, 2])
+    partners[touching, 0] += shift * c[touching]
+    partners[touching, 1] -= shift * s[touching]
+    near = case == 3
+    partners[near, 4] += 1e-6
+    partners[near, :2] += rng.uniform(-0.3, 0.3, (near.sum(), 2))
+    neighbour = case == 4
+    partners[neighbour] = random_boxes(rng, neighbour.sum())
+    partners[neighbour, :2] = boxes[neighbour, :2] + rng.uniform(
+        -2, 2, (neighbour.sum(), 2))
+    return boxes, partners, case
+
+
+def test_ten_thousand_pairs_match_shapely():
+    """Every criterion on 12,000 seeded box pairs (all pairs of 120 boxes
+    and 100 query boxes: 100 special pairs on the diagonal -- identical,
+    nested, touching, near-parallel, neighbours -- and 11,900 random
+    relative positions) against shapely's polygon intersection.
+
+    Catches any error of the polygon clipping or of the criterion
+    denominators; verified: criterion 0 dividing by the box's area instead
+    of the query box's, and the angle not negated before the clipping."""
+    rng = np.random.default_rng(2024)
+    boxes, partners, case = paired_boxes(rng, 100)
+    boxes = np.concatenate([boxes, random_boxes(rng, 20)])
+    # the kernel (and rotate_iou_cpu_eval) take float32 inputs: compare on
+    # the float32-rounded boxes
+    boxes = boxes.astype(np.float32).astype(np.float64)
+    partners = partners.astype(np.float32).astype(np.float64)
+    polys = shapely.polygons(kernel_corners(boxes))
+    query_polys = shapely.polygons(kernel_corners(partners))
+    inter = shapely.area(
+        shapely.intersection(polys[:, None], query_polys[None, :]))
+    area_b = (boxes[:, 2] * boxes[:, 3])[:, None]
+    area_q = (partners[:, 2] * partners[:, 3])[None, :]
+    expected = {
+        -1: inter / (area_q + area_b - inter),
+        0: inter / area_q,
+        1: inter / area_b,
+        2: inter
+    }
+    diagonal = np.arange(100)
+    for criterion, reference in expected.items():
+        overlaps = rotate_iou_cpu_eval(boxes, partners, criterion)
+        assert overlaps.shape == (120, 100)
+        # float32 output of float64 areas: 1e-6 relative rounding; the
+        # clipping itself is float64, so 2e-6 of the largest value (an
+        # area of up to 16 for criterion 2) bounds the difference
+        scale = 1. if criterion != 2 else 16.
+        np.testing.assert_allclose(
+            overlaps, reference, rtol=0, atol=2e-6 * scale)
+        special = overlaps[diagonal, diagonal]
+        if criterion == -1:
+            np.testing.assert_allclose(special[case == 0], 1, atol=2e-6)
+            np.testing.assert_allclose(special[case == 2], 0, atol=2e-6)
+        if criterion == 0:  # the nested query lies inside the box
+            np.testing.assert_allclose(special[case == 1], 1, atol=2e-6)
+    # the random part is a mix of overlapping and separate pairs
+    iou = expected[-1]
+    assert 0.05 < (iou > 0).mean() < 0.95
