@@ -6,7 +6,9 @@ Usage (the same shape as mmdet3d's ``tools/create_data.py``)::
         --out-dir data/kitti --extra-tag kitti
 
 writes ``kitti_infos_{train,val,trainval,test}.pkl`` with the temporal
-fields described in ``projects/DfM/docs/conventions.md``.
+fields described in ``projects/DfM/docs/conventions.md`` and logs, per
+split, how many samples and preceding frames have poses; ``--strict`` makes
+missing train/val poses an error (exit code 1).
 """
 import argparse
 import sys
@@ -36,6 +38,12 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
         help='preceding frames to look for in prev_2 (_01 .. _0N)')
     parser.add_argument(
         '--no-progress', action='store_true', help='hide the progress bar')
+    parser.add_argument(
+        '--strict',
+        action='store_true',
+        help='exit with an error (writing nothing) when a train/val sample '
+        'has no pose or a drive has no raw/<drive>/pose.txt; without it the '
+        'per-split pose summary only warns')
     return parser.parse_args(argv)
 
 
@@ -47,7 +55,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             out_dir=args.out_dir,
             extra_tag=args.extra_tag,
             num_prev_frames=args.num_prev_frames,
-            show_progress=not args.no_progress)
+            show_progress=not args.no_progress,
+            strict=args.strict)
     except (FileNotFoundError, ValueError) as err:
         print(f'create_data.py: error: {err}', file=sys.stderr)
         return 1

@@ -218,3 +218,47 @@ def test_read_velodyne_and_image_size(tmp_path):
         read_image_size(bad)
     with pytest.raises(FileNotFoundError, match='image not found'):
         read_image_size(tmp_path / 'none.png')
+
+
+@pytest.mark.parametrize('reader, name, what', [
+    (read_calib, '000004.txt', 'calibration file'),
+    (read_label, '000004.txt', 'label file'),
+    (read_poses, 'pose.txt', 'pose file'),
+    (read_image_set, 'train.txt', 'split file'),
+])
+def test_non_utf8_text_files_are_named(tmp_path, reader, name, what):
+    """A binary file given as KITTI text raised a bare ``'utf-8' codec
+    can't decode`` without the file's name; the error must name the file
+    and say a text file was expected."""
+    path = tmp_path / name
+    path.write_bytes(b'P2: 7.2\xb1\x00\xff binary\n')
+    with pytest.raises(ValueError) as err:
+        reader(path)
+    message = str(err.value)
+    assert message == (f'{path}: not a UTF-8 text file (byte 0xb1 at offset '
+                       f'7); expected a KITTI {what} in text form')
+
+
+@pytest.mark.parametrize('column, value', [(8, '-1.5'), (9, '0'),
+                                           (10, '-0.01')])
+def test_read_label_rejects_non_positive_dimensions(tmp_path, column, value):
+    """A cared object with height/width/length <= 0 was stored silently
+    (h = -1.5 reached training and KittiMetric); it must raise naming the
+    line, while DontCare's placeholder -1 dimensions stay accepted."""
+    lines = LABEL.splitlines()
+    fields = lines[1].split()
+    fields[column] = value
+    lines[1] = ' '.join(fields)
+    path = tmp_path / '000005.txt'
+    path.write_text('\n'.join(lines) + '\n')
+    with pytest.raises(ValueError) as err:
+        read_label(path)
+    assert str(
+        err.value).startswith(f'{path}:2: Pedestrian has dimensions height ')
+    assert 'expected all > 0 metres (only DontCare lines carry -1)' in str(
+        err.value)
+    valid = tmp_path / '000006.txt'
+    valid.write_text(LABEL)
+    annos = read_label(valid)
+    assert annos['name'][2] == 'DontCare'
+    np.testing.assert_array_equal(annos['dimensions'][2], [-1, -1, -1])

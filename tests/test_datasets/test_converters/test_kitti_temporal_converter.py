@@ -1,6 +1,8 @@
 """The temporal KITTI converter on a tree built from the real sample."""
 import importlib
 import importlib.util
+import logging
+import pickle
 import shutil
 import sys
 import types
@@ -12,8 +14,11 @@ import mmengine
 import numpy as np
 import pytest
 from mmdet3d.datasets import KittiDataset
+from mmengine.logging import MMLogger
 
 from dfm.datasets.converters import create_kitti_temporal_infos
+from dfm.datasets.converters import kitti_temporal_converter as converter
+from dfm.datasets.converters.kitti_temporal_converter import SPLITS
 from dfm.geometry import relative_pose, rotation_angle_deg
 
 REPO = Path(__file__).resolve().parents[3]
@@ -351,3 +356,142 @@ def test_bad_images_and_calib(kitti_tree):
     (root / 'ImageSets' / 'val.txt').unlink()
     with pytest.raises(FileNotFoundError, match='val.txt'):
         convert_train(root)
+
+
+@pytest.fixture
+def logged():
+    """Messages of mmengine's current logger during the test (the converter
+    logs through it; the logger does not propagate to pytest's caplog)."""
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger = MMLogger.get_current_instance()
+    logger.addHandler(handler)
+    yield records
+    logger.removeHandler(handler)
+
+
+def _create_data_cli():
+    spec = importlib.util.spec_from_file_location(
+        'dfm_create_data', REPO / 'tools' / 'create_data.py')
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    return cli
+
+
+@pytest.mark.parametrize(
+    'case',
+    ['binary_calib', 'negative_height', 'root_is_file', 'out_dir_is_file'])
+def test_cli_bad_inputs_give_one_line(kitti_tree, tmp_path, capsys, case):
+    """Each probe of the converter gives exit code 1 and one stderr line
+    naming the file and what was expected (before: a codec error without
+    the file, a silently stored h = -1.5, a FileExistsError traceback)."""
+    root = kitti_tree(with_test=False)
+    args = ['kitti', '--root-path', str(root), '--no-progress']
+    if case == 'binary_calib':
+        bad = root / 'training' / 'calib' / '000008.txt'
+        bad.write_bytes(b'P0: \xb1\xb2\x00')
+        expected = f'{bad}: not a UTF-8 text file (byte 0xb1 at offset 4)'
+    elif case == 'negative_height':
+        bad = root / 'training' / 'label_2' / '000008.txt'
+        fields = bad.read_text().splitlines()[0].split()
+        fields[8] = '-1.5'
+        bad.write_text(' '.join(fields) + '\n')
+        expected = f'{bad}:1: Car has dimensions height -1.5'
+    elif case == 'root_is_file':
+        bad = tmp_path / 'kitti.tar'
+        bad.write_bytes(b'')
+        args[2] = str(bad)
+        expected = f'{bad} is a file; expected a directory (the KITTI root'
+    else:
+        bad = tmp_path / 'out.pkl'
+        bad.write_bytes(b'')
+        args += ['--out-dir', str(bad)]
+        expected = f'{bad} is a file; expected a directory (the directory'
+    capsys.readouterr()
+    assert _create_data_cli().main(args) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f'create_data.py: error: {expected}'), err
+    assert err.count('\n') == 1, err
+    assert not list(root.glob('*.pkl'))
+
+
+def test_missing_poses_are_summarized_and_strict_fails(kitti_tree, logged,
+                                                       capsys):
+    """A drive without pose.txt converted with exit 0 and no word (the
+    samples silently became static-camera at test time): the summary per
+    split must say so, and --strict must fail without writing infos."""
+    root = kitti_tree(prev_offsets=(1, 3))
+    create_kitti_temporal_infos(root, show_progress=False, strict=True)
+    lines = [r.getMessage() for r in logged if 'poses: ' in r.getMessage()]
+    assert lines == [
+        'poses: train: 1 samples, 2 preceding frames found (2 with poses), '
+        '0 samples without any pose, 0 drives without pose.txt',
+        'poses: val: 0 samples, 0 preceding frames found (0 with poses), '
+        '0 samples without any pose, 0 drives without pose.txt',
+        'poses: test: 1 samples, 2 preceding frames found (0 with poses), '
+        '1 samples without any pose, 0 drives without pose.txt'
+    ]
+    assert all(r.levelno == logging.INFO for r in logged
+               if 'poses: ' in r.getMessage())
+
+    for path in root.glob('*.pkl'):
+        path.unlink()
+    (root / 'raw' / DRIVE / 'pose.txt').unlink()
+    logged.clear()
+    cli = _create_data_cli()
+    assert cli.main(['kitti', '--root-path', str(root), '--no-progress']) == 0
+    train = [r for r in logged if 'poses: train' in r.getMessage()]
+    assert len(train) == 1 and train[0].levelno == logging.WARNING
+    assert train[0].getMessage() == (
+        'poses: train: 1 samples, 2 preceding frames found (0 with poses), '
+        f'1 samples without any pose, 1 drives without pose.txt ({DRIVE})')
+    assert load_infos(root)['data_list'][0]['cam2global'] is None
+
+    for path in root.glob('*.pkl'):
+        path.unlink()
+    capsys.readouterr()
+    assert cli.main(
+        ['kitti', '--root-path',
+         str(root), '--no-progress', '--strict']) == 1
+    err = capsys.readouterr().err
+    assert err == ('create_data.py: error: strict: poses are missing '
+                   '(nothing written): train: 1 samples, 2 preceding frames '
+                   'found (0 with poses), 1 samples without any pose, 1 '
+                   f'drives without pose.txt ({DRIVE})\n')
+    assert not list(root.glob('*.pkl'))
+
+
+def test_interrupted_conversion_leaves_no_partial_info_file(
+        kitti_tree, monkeypatch):
+    """An exception while the second split is dumped (after the first file
+    is written) must leave no truncated ``kitti_infos_*.pkl`` that a later
+    run or training would read as valid: the previous files stay intact,
+    no new or temporary file remains."""
+    root = kitti_tree(with_test=False)
+    create_kitti_temporal_infos(root, show_progress=False)
+    before = {p.name: p.read_bytes() for p in root.iterdir() if p.is_file()}
+    assert set(before) == {f'kitti_infos_{s}.pkl' for s in SPLITS}
+    real_dump = converter.mmengine.dump
+    calls = []
+
+    def dump_then_fail(obj, file):
+        calls.append(Path(file))
+        if len(calls) == 2:
+            Path(file).write_bytes(pickle.dumps(obj)[:100])
+            raise KeyboardInterrupt
+        real_dump(obj, file)
+
+    monkeypatch.setattr(converter.mmengine, 'dump', dump_then_fail)
+    with pytest.raises(KeyboardInterrupt):
+        create_kitti_temporal_infos(
+            root, show_progress=False, extra_tag='kitti')
+    assert len(calls) == 2
+    after = {p.name: p.read_bytes() for p in root.iterdir() if p.is_file()}
+    assert after == before
+    calls.clear()
+    with pytest.raises(KeyboardInterrupt):
+        create_kitti_temporal_infos(root, show_progress=False, extra_tag='new')
+    assert not [
+        p for p in root.iterdir() if p.is_file() and p.name not in before
+    ]

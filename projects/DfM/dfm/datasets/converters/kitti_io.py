@@ -1,7 +1,8 @@
 """Readers for the KITTI files the temporal converter uses.
 
 Every reader validates what it reads and raises ``FileNotFoundError`` or
-``ValueError`` naming the file (and line) and the problem, so a malformed
+``ValueError`` naming the file (and line) and the problem (a binary or
+otherwise non-UTF-8 text file included), so a malformed
 tree fails at conversion time instead of deep inside a training pipeline.
 
 Formats:
@@ -52,6 +53,18 @@ def _require_file(path: PathLike, what: str) -> Path:
     return path
 
 
+def _read_text(path: Path, what: str) -> str:
+    """The UTF-8 text of ``path``; a binary or otherwise non-UTF-8 file
+    raises a ``ValueError`` naming it (instead of a bare codec error)."""
+    try:
+        return path.read_text(encoding='utf-8')
+    except UnicodeDecodeError as err:
+        raise ValueError(f'{path}: not a UTF-8 text file (byte '
+                         f'0x{err.object[err.start]:02x} at offset '
+                         f'{err.start}); expected a KITTI {what} in text '
+                         'form') from None
+
+
 def _to_4x4(mat: np.ndarray) -> np.ndarray:
     out = np.eye(4, dtype=np.float64)
     out[:mat.shape[0], :mat.shape[1]] = mat
@@ -71,13 +84,15 @@ def read_calib(path: PathLike) -> Dict[str, np.ndarray]:
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: a key is missing or repeated, has the wrong number of
-            values or non-numeric/non-finite values, or ``R0_rect`` /
-            ``Tr_velo_to_cam`` is not a rigid transform.
+        ValueError: the file is not UTF-8 text, a key is missing or
+            repeated, has the wrong number of values or non-numeric/
+            non-finite values, or ``R0_rect`` / ``Tr_velo_to_cam`` is not a
+            rigid transform.
     """
     path = _require_file(path, 'calibration file')
     values: Dict[str, np.ndarray] = {}
-    for line_no, line in enumerate(path.read_text().splitlines(), 1):
+    for line_no, line in enumerate(
+            _read_text(path, 'calibration file').splitlines(), 1):
         if not line.strip():
             continue
         key, sep, rest = line.partition(':')
@@ -131,14 +146,24 @@ def read_label(path: PathLike) -> Dict[str, np.ndarray]:
         a score column), ``index`` (M,) int32 (running index of the cared
         objects, -1 for ``DontCare``) and ``group_ids`` (M,) int32.
 
+    A cared object (any class but ``DontCare``, whose lines carry the
+    placeholder dimensions -1) with a height, width or length <= 0 is an
+    error, not a skipped line: no real KITTI object has one, so it means a
+    corrupt file or swapped columns, and skipping it would silently change
+    the ground truth that training and ``KittiMetric`` (which reads the
+    same info file) see; the error names the line so it can be fixed.
+
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: a line has neither 15 nor 16 values, lines disagree on
-            the score column, or a value is not a finite number.
+        ValueError: the file is not UTF-8 text, a line has neither 15 nor
+            16 values, lines disagree on the score column, a value is not a
+            finite number, or a cared object's dimensions are not positive.
     """
     path = _require_file(path, 'label file')
     rows: List[List[str]] = []
-    for line_no, line in enumerate(path.read_text().splitlines(), 1):
+    line_nos: List[int] = []
+    for line_no, line in enumerate(
+            _read_text(path, 'label file').splitlines(), 1):
         fields = line.split()
         if not fields:
             continue
@@ -149,6 +174,7 @@ def read_label(path: PathLike) -> Dict[str, np.ndarray]:
             raise ValueError(f'{path}:{line_no}: {len(fields)} values, but '
                              f'earlier lines have {len(rows[0])}')
         rows.append(fields)
+        line_nos.append(line_no)
     names = np.array([r[0] for r in rows], dtype=str)
     num_values = len(rows[0]) - 1 if rows else 14
     try:
@@ -160,6 +186,14 @@ def read_label(path: PathLike) -> Dict[str, np.ndarray]:
         bad = int(np.nonzero(~np.isfinite(nums).all(1))[0][0])
         raise ValueError(f'{path}: object {bad} has non-finite values')
     cared = names != 'DontCare'
+    bad_dims = cared & (nums[:, 7:10] <= 0).any(1)
+    if bad_dims.any():
+        bad = int(np.nonzero(bad_dims)[0][0])
+        height, width, length = nums[bad, 7:10]
+        raise ValueError(
+            f'{path}:{line_nos[bad]}: {names[bad]} has dimensions height '
+            f'{height:g}, width {width:g}, length {length:g}; expected all '
+            '> 0 metres (only DontCare lines carry -1)')
     index = np.full(len(rows), -1, np.int32)
     index[cared] = np.arange(int(cared.sum()), dtype=np.int32)
     has_score = nums.shape[1] == 15
@@ -206,12 +240,13 @@ def read_image_set(path: PathLike) -> List[int]:
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: a line is not a non-negative integer, or an index
-            repeats.
+        ValueError: the file is not UTF-8 text, a line is not a
+            non-negative integer, or an index repeats.
     """
     path = _require_file(path, 'split file')
     ids = []
-    for line_no, line in enumerate(path.read_text().splitlines(), 1):
+    for line_no, line in enumerate(
+            _read_text(path, 'split file').splitlines(), 1):
         text = line.strip()
         if not text:
             continue
@@ -239,14 +274,15 @@ def read_raw_mapping(mapping_path: PathLike,
 
     Raises:
         FileNotFoundError: a file does not exist.
-        ValueError: a mapping line is not ``date drive frame``, or the
-            permutation has non-integers or entries outside
-            ``1..len(mapping)``.
+        ValueError: a file is not UTF-8 text, a mapping line is not
+            ``date drive frame``, or the permutation has non-integers or
+            entries outside ``1..len(mapping)``.
     """
     mapping_path = _require_file(mapping_path, 'raw mapping file')
     rand_path = _require_file(rand_path, 'raw mapping permutation')
     lines = []
-    for line_no, line in enumerate(mapping_path.read_text().splitlines(), 1):
+    mapping_text = _read_text(mapping_path, 'raw mapping file')
+    for line_no, line in enumerate(mapping_text.splitlines(), 1):
         fields = line.split()
         if not fields:
             continue
@@ -254,7 +290,8 @@ def read_raw_mapping(mapping_path: PathLike,
             raise ValueError(f'{mapping_path}:{line_no}: expected '
                              f'"date drive frame", got {line.strip()!r}')
         lines.append((fields[1], int(fields[2])))
-    entries = [e.strip() for e in rand_path.read_text().split(',')]
+    rand_text = _read_text(rand_path, 'raw mapping permutation')
+    entries = [e.strip() for e in rand_text.split(',')]
     entries = [e for e in entries if e]
     if not all(e.isdigit() for e in entries):
         raise ValueError(f'{rand_path}: expected comma-separated positive '
@@ -278,12 +315,14 @@ def read_poses(path: PathLike) -> np.ndarray:
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: the file is empty, a line does not have 12 numbers, or
-            a pose is non-finite or not rigid (the line is named).
+        ValueError: the file is not UTF-8 text or is empty, a line does
+            not have 12 numbers, or a pose is non-finite or not rigid (the
+            line is named).
     """
     path = _require_file(path, 'pose file')
     rows = []
-    for line_no, line in enumerate(path.read_text().splitlines(), 1):
+    for line_no, line in enumerate(
+            _read_text(path, 'pose file').splitlines(), 1):
         fields = line.split()
         if len(fields) != 12:
             raise ValueError(f'{path}:{line_no}: expected 12 values (a '

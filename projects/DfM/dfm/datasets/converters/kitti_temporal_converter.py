@@ -24,6 +24,8 @@ Unlike mmdet3d 1.4's converter, an empty or absent test split converts
 (to an empty ``data_list``).
 """
 import copy
+import logging
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Set, Tuple, Union
 
@@ -36,6 +38,7 @@ from mmdet3d.structures.ops import box_np_ops
 from mmengine.logging import print_log
 from tqdm import tqdm
 
+from dfm.utils.atomic_io import atomic_write
 from .kitti_io import (kitti_difficulty, read_calib, read_image_set,
                        read_image_size, read_label, read_poses,
                        read_raw_mapping, read_velodyne)
@@ -330,12 +333,60 @@ def _metainfo(ignored: Set[str]) -> dict:
     return dict(categories=categories, dataset='kitti', info_version='1.1')
 
 
+def pose_summary(data_list: Sequence[dict],
+                 raw_poses: RawPoses) -> Dict[str, Union[int, List[str]]]:
+    """What a split's infos know about motion.
+
+    Args:
+        data_list: infos of ``convert_samples``.
+        raw_poses: the pose files the conversion read.
+
+    Returns:
+        ``samples``; ``prev_frames`` (preceding images found);
+        ``prev_frames_with_pose`` (those whose ``cur2prev`` is known: both
+        poses present); ``samples_without_pose`` (no current pose: every
+        preceding frame of such a sample falls back to the static camera
+        in ``MultiFrameKittiDataset`` with ``require_pose=True``) and
+        ``drives_without_pose_file`` (sorted drive names the samples map
+        to whose ``raw/<drive>/pose.txt`` does not exist).
+    """
+    drives = {i['temporal']['drive'] for i in data_list} - {None}
+    return dict(
+        samples=len(data_list),
+        prev_frames=sum(len(i['prev_frames']) for i in data_list),
+        prev_frames_with_pose=sum(
+            i['cam2global'] is not None and p['cam2global'] is not None
+            for i in data_list for p in i['prev_frames']),
+        samples_without_pose=sum(i['cam2global'] is None for i in data_list),
+        drives_without_pose_file=sorted(
+            d for d in drives if raw_poses.get(d) is None))
+
+
+def format_pose_summary(split: str, summary: dict) -> str:
+    """One line of ``pose_summary`` for the log."""
+    drives = summary['drives_without_pose_file']
+    listed = ', '.join(drives[:5]) + (', ...' if len(drives) > 5 else '')
+    return (f'{split}: {summary["samples"]} samples, '
+            f'{summary["prev_frames"]} preceding frames found '
+            f'({summary["prev_frames_with_pose"]} with poses), '
+            f'{summary["samples_without_pose"]} samples without any pose, '
+            f'{len(drives)} drives without pose.txt'
+            f'{f" ({listed})" if drives else ""}')
+
+
 def create_kitti_temporal_infos(root_path: PathLike,
                                 out_dir: Optional[PathLike] = None,
                                 extra_tag: str = 'kitti',
                                 num_prev_frames: int = MAX_PREV_FRAMES,
-                                show_progress: bool = True) -> Dict[str, Path]:
+                                show_progress: bool = True,
+                                strict: bool = False) -> Dict[str, Path]:
     """Write ``{extra_tag}_infos_{train,val,trainval,test}.pkl``.
+
+    Logs a pose summary per split (see :func:`pose_summary`). Each file is
+    written to a temporary file first and all are renamed into place only
+    once every split has been dumped, so an interrupted run never leaves a
+    truncated info file (nor a mix of new and partial ones) under the final
+    names.
 
     Args:
         root_path: KITTI root with ``ImageSets/{train,val}.txt`` (required)
@@ -346,16 +397,29 @@ def create_kitti_temporal_infos(root_path: PathLike,
         extra_tag: file name prefix.
         num_prev_frames: preceding frames to look for (``_01`` ..).
         show_progress: show a tqdm progress bar.
+        strict: fail, writing nothing, when a train or val sample has no
+            pose or maps to a drive without ``pose.txt`` (the test split,
+            which KITTI's devkit does not map to raw drives, is exempt).
 
     Returns:
         The written file of each split.
+
+    Raises:
+        FileNotFoundError: a required file is missing.
+        ValueError: ``root_path`` or ``out_dir`` is not a directory, an
+            input file is malformed, or ``strict`` and poses are missing.
     """
     if not 1 <= num_prev_frames <= 99:
         raise ValueError('num_prev_frames must be in 1..99 (prev_2 files '
                          f'are named XXXXXX_kk.png), got {num_prev_frames}')
     root = Path(root_path)
     out = Path(out_dir) if out_dir is not None else root
-    out.mkdir(parents=True, exist_ok=True)
+    for path, expected in ((root,
+                            'the KITTI root holding ImageSets/ and training/'),
+                           (out, 'the directory to write the info files in')):
+        if path.exists() and not path.is_dir():
+            raise ValueError(f'{path} is a file; expected a directory '
+                             f'({expected})')
     ids = {
         split: read_image_set(root / 'ImageSets' / f'{split}.txt')
         for split in ('train', 'val')
@@ -380,6 +444,7 @@ def create_kitti_temporal_infos(root_path: PathLike,
     raw_poses = RawPoses(root)
 
     results = {}
+    missing = []
     for split in ('train', 'val', 'test'):
         results[split] = convert_samples(
             root,
@@ -390,15 +455,37 @@ def create_kitti_temporal_infos(root_path: PathLike,
             num_prev_frames,
             desc=f'{extra_tag} {split}',
             show_progress=show_progress)
+        summary = pose_summary(results[split][0], raw_poses)
+        level = logging.INFO
+        if split != 'test' and (summary['samples_without_pose']
+                                or summary['drives_without_pose_file']):
+            level = logging.WARNING
+            missing.append(format_pose_summary(split, summary))
+        print_log(
+            'poses: ' + format_pose_summary(split, summary),
+            'current',
+            level=level)
+    if strict and missing:
+        raise ValueError('strict: poses are missing (nothing written): ' +
+                         '; '.join(missing))
     results['trainval'] = (results['train'][0] + results['val'][0],
                            results['train'][1] | results['val'][1])
 
-    written = {}
+    out.mkdir(parents=True, exist_ok=True)
+    written = {
+        split: out / f'{extra_tag}_infos_{split}.pkl'
+        for split in SPLITS
+    }
+    with ExitStack() as stack:
+        temps = {}
+        for split in SPLITS:
+            data_list, ignored = results[split]
+            temps[split] = stack.enter_context(atomic_write(written[split]))
+            mmengine.dump(
+                dict(metainfo=_metainfo(ignored), data_list=data_list),
+                temps[split])
     for split in SPLITS:
-        data_list, ignored = results[split]
-        path = out / f'{extra_tag}_infos_{split}.pkl'
-        mmengine.dump(
-            dict(metainfo=_metainfo(ignored), data_list=data_list), path)
-        print_log(f'{split}: {len(data_list)} samples -> {path}', 'current')
-        written[split] = path
+        print_log(
+            f'{split}: {len(results[split][0])} samples -> {written[split]}',
+            'current')
     return written
