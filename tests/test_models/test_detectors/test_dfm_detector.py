@@ -268,6 +268,80 @@ def test_static_camera_and_unknown_pose(tiny_cfg, packed_samples, make_batch):
     assert all(torch.isfinite(p).all() for p in model.parameters())
 
 
+def with_invalid_frame(packed: dict, invalid_first: bool) -> dict:
+    """The one-preceding-frame sample with a second preceding frame whose
+    pose is unknown (``pose_valid=False``): another image (the current one
+    mirrored) with a plausible, non-identity ``cur2prev`` (half the real
+    motion), so that it would change every output if it were averaged in."""
+    sample = copy.deepcopy(packed)
+
+    def order(cur, valid, invalid) -> list:
+        """Per-frame values, current first, in the tested frame order."""
+        if invalid_first:
+            return [cur, invalid, valid]
+        return [cur, valid, invalid]
+
+    imgs = sample['inputs']['img']
+    sample['inputs']['img'] = torch.stack(
+        order(imgs[0], imgs[1], imgs[0].flip(-1)))
+    meta = sample['data_samples'].metainfo
+    motion = np.asarray(meta['cur2prev'], dtype=np.float64)[0]
+    junk_motion = motion.copy()
+    junk_motion[:3, 3] *= 0.5
+    update = dict(
+        cur2prev=np.stack(order(None, motion, junk_motion)[1:]),
+        pose_valid=np.array(order(None, True, False)[1:]),
+        frame_offsets=order(None, meta['frame_offsets'][0], 1)[1:])
+    for key in ('cam2img', 'img_aug_mat'):
+        per_frame = list(meta[key])
+        update[key] = order(per_frame[0], per_frame[1], per_frame[1])
+    sample['data_samples'].set_metainfo(update)
+    return sample
+
+
+@pytest.mark.parametrize('invalid_first', [True, False])
+def test_invalid_second_frame_equals_one_frame(tiny_cfg, packed_samples,
+                                               make_batch, invalid_first):
+    """N = 2 preceding frames, one with ``pose_valid=False``: every network
+    output and every loss equal those of the N = 1 run on the valid frame
+    (float64; the frame-weighted average must leave the invalid frame out
+    and divide by the one valid frame).
+
+    Catches (verified) an average over all frames instead of the
+    ``pose_valid`` ones (the mirrored image, warped with its pose, enters
+    the stereo volume), and a division by N instead of by the number of
+    valid frames (the volume is halved)."""
+    model = build(tiny_cfg).double().eval()
+    plain = packed_samples['plain']
+    two = with_invalid_frame(plain, invalid_first)
+    assert tuple(two['inputs']['img'].shape[:1]) == (3, )
+    outs, losses = [], []
+    for sample in (plain, two):
+        batch = make_batch(model, [sample])
+        batch['inputs']['imgs'] = batch['inputs']['imgs'].double()
+        with torch.no_grad():
+            outs.append(model(**batch, mode='tensor'))
+            losses.append(model(**batch, mode='loss'))
+    assert set(outs[0]) == set(outs[1])
+    assert outs[1]['depth_logits'].dtype == torch.float64
+    for key in outs[0]:
+        _assert_close_float64(outs[1][key], outs[0][key])
+    assert set(losses[0]) == set(losses[1]) == LOSS_KEYS
+    for key in losses[0]:
+        _assert_close_float64(losses[1][key], losses[0][key])
+
+
+def _assert_close_float64(ours, ref) -> None:
+    if isinstance(ref, (list, tuple)):
+        assert isinstance(ours, (list, tuple)) and len(ours) == len(ref)
+        for a, b in zip(ours, ref):
+            _assert_close_float64(a, b)
+    else:
+        # float64 throughout: only the summation order of the convolutions
+        # of a 3-image vs a 2-image batch may differ (~1e-15 relative)
+        torch.testing.assert_close(ours, ref, atol=1e-9, rtol=1e-9)
+
+
 def test_sample_without_objects(tiny_cfg, packed_samples, make_batch):
     """A scene without (cared-for) objects: box losses are exactly zero and
     still backpropagate; the depth loss is unaffected."""
