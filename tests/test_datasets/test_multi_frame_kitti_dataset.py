@@ -1,6 +1,7 @@
 """MultiFrameKittiDataset: frame selection, poses, and the full pipeline on
 the real sample."""
 import copy
+import logging
 from collections import Counter
 
 import cv2
@@ -10,6 +11,7 @@ import pytest
 from mmdet3d.datasets import KittiDataset
 from mmdet3d.registry import DATASETS
 from mmdet3d.structures import CameraInstance3DBoxes, LiDARInstance3DBoxes
+from mmengine.logging import MMLogger
 
 from dfm.datasets import MultiFrameKittiDataset, select_prev_offsets
 from dfm.geometry import relative_pose, rotation_angle_deg
@@ -173,6 +175,48 @@ def test_no_usable_frame_is_static(tmp_path):
             assert info['prev_img_paths'] == [info['img_path']]
             np.testing.assert_array_equal(info['cur2prev'], np.eye(4)[None])
             assert info['pose_valid'].tolist() == [True]
+
+
+def test_static_camera_fallback_is_logged_once(tmp_path):
+    """Samples without poses silently became static-camera at test time (a
+    whole split could be evaluated without motion unnoticed): building the
+    dataset must log, once, how many samples fall back."""
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger = MMLogger.get_current_instance()
+    logger.addHandler(handler)
+    try:
+        infos = [
+            make_info(0),
+            make_info(1, no_pose=('cur', )),
+            make_info(2, offsets=()),
+            make_info(3, no_pose=(1, 2))
+        ]
+        dataset = build(tmp_path, infos, test_mode=True)
+        for i in range(len(dataset)):
+            dataset.get_data_info(i)
+        pose_free = build(tmp_path, infos, test_mode=True, require_pose=False)
+        full = build(tmp_path, infos[:1], test_mode=True)
+    finally:
+        logger.removeHandler(handler)
+    lines = [(r.levelno, r.getMessage()) for r in records
+             if 'static camera' in r.getMessage()]
+    ann_file = dataset.ann_file
+    assert lines == [
+        (logging.WARNING, f'{ann_file}: 2 of 4 samples fall back to the '
+         'static camera (no preceding image, or no pose for it or the '
+         'current frame; identity motion)'),
+        (logging.WARNING, f'{ann_file}: 1 of 4 samples fall back to the '
+         'static camera (no preceding image; identity motion)'),
+        (logging.INFO, f'{ann_file}: 0 of 1 samples fall back to the static '
+         'camera (no preceding image, or no pose for it or the current '
+         'frame; identity motion)'),
+    ]
+    assert [dataset.get_data_info(i)['static_camera']
+            for i in range(4)] == [False, True, True, False]
+    assert pose_free.get_data_info(1)['static_camera'] is False
+    assert full.get_data_info(0)['static_camera'] is False
 
 
 def test_pose_free_mode(tmp_path):

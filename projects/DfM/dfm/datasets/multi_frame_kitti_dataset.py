@@ -1,11 +1,13 @@
 """KITTI with preceding frames and their poses (``MultiFrameKittiDataset``).
 """
+import logging
 import os.path as osp
 from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from mmdet3d.datasets import KittiDataset
 from mmdet3d.registry import DATASETS
+from mmengine.logging import print_log
 
 from dfm.geometry import check_rigid, relative_pose
 
@@ -165,6 +167,25 @@ class MultiFrameKittiDataset(KittiDataset):
             prev['cam2global'] = self._checked_pose(
                 prev['cam2global'], f'{where}: prev_frames[{i}].cam2global')
         return super().parse_data_info(info)
+
+    def load_data_list(self) -> List[dict]:
+        """mmdet3d's parsed infos; logs (once per dataset build) how many
+        samples have no available preceding frame and so fall back to the
+        static camera (the current image, identity motion).
+
+        Returns:
+            list[dict]: The parsed infos.
+        """
+        data_list = super().load_data_list()
+        static = sum(not self.available_offsets(info) for info in data_list)
+        reason = ('no preceding image, or no pose for it or the current '
+                  'frame' if self.require_pose else 'no preceding image')
+        print_log(
+            f'{self.ann_file}: {static} of {len(data_list)} samples fall '
+            f'back to the static camera ({reason}; identity motion)',
+            logger='current',
+            level=logging.WARNING if static else logging.INFO)
+        return data_list
 
     @staticmethod
     def _checked_pose(pose, name: str) -> Optional[np.ndarray]:
