@@ -1,6 +1,7 @@
 """DfMAnchor3DHead: anchors on the BEV cells, the IoU loss on decoded
 positives (checked against mmcv's rotated IoU), BEV-frame predictions."""
 import copy
+import math
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,8 @@ from mmengine.registry import init_default_scope
 from mmengine.structures import InstanceData
 
 import dfm  # noqa: F401  (registers the DfM modules)
+from dfm.models.detectors.dfm_detector import (bev_boxes_to_cam,
+                                               cam_boxes_to_bev)
 from dfm.models.lifting import BEV2CAM, voxel_centers_cam
 
 TINY_CONFIG = (
@@ -143,6 +146,74 @@ def test_predictions_are_bev_frame_boxes(head):
     boxes = result[0].bboxes_3d
     assert isinstance(boxes, LiDARInstance3DBoxes) and len(boxes) == 5
     assert bool((boxes.tensor[:, 0] > 0).all())  # in front: BEV x = depth
+
+
+def encoded_outputs(head, gt_bev: LiDARInstance3DBoxes, dir_bin: int):
+    """Head outputs that encode one box: every anchor's deltas decode to it
+    (the coder's own encoding), the car anchor nearest its centre is the
+    only confident one, and every anchor's direction logits pick
+    ``dir_bin``."""
+    anchors = head.prior_generator.grid_anchors([BEV_HW],
+                                                device='cpu')[0].reshape(
+                                                    -1, 7)
+    deltas = head.bbox_coder.encode(anchors,
+                                    gt_bev.tensor.expand(len(anchors), 7))
+    grid = (*BEV_HW, 6)  # 3 sizes x 2 rotations per cell
+    is_car = torch.arange(6).repeat(BEV_HW[0] * BEV_HW[1]) // 2 == CAR
+    dist = (anchors[:, :2] - gt_bev.tensor[:, :2]).norm(dim=1)
+    best = torch.where(is_car, dist, torch.inf).argmin()
+    cls = torch.full((len(anchors), 3), -20.)
+    cls[best, CAR] = 20.
+    direction = torch.full((len(anchors), 2), -20.)
+    direction[:, dir_bin] = 20.
+
+    def layout(values):  # (ny * nx * A, K) -> [(1, A * K, ny, nx)]
+        return [values.reshape(*grid, -1).flatten(2).permute(2, 0, 1)[None]]
+
+    return layout(cls), layout(deltas), layout(direction)
+
+
+def test_half_turned_boxes_decode_with_their_direction_bin(head):
+    """A camera box and the same box turned by pi (heading reversed: the
+    same BEV rectangle) go through the detector's conversion to the BEV
+    frame, are encoded as head outputs with the direction bin computed by
+    hand from the head's ``dir_offset`` (``floor(((yaw - dir_offset) mod
+    2 pi) / pi)``), decoded by ``predict_by_feat`` and converted back to
+    camera boxes: each comes back with its own heading (mod 2 pi), the two
+    fall in opposite bins, the training target of ``loss_dir`` is that bin
+    (its loss ~0), and the other bin decodes the reversed heading.
+
+    Catches (verified) swapped direction bins in the decoding, and a
+    heading lost in the camera <-> BEV box conversion (yaw negated)."""
+    head.test_cfg.update(score_thr=0.5, max_num=5, nms_pre=100)
+    meta = dict(box_type_3d=CameraInstance3DBoxes)
+    bins = []
+    for yaw in (0.4, 0.4 + math.pi, -2.0, -2.0 + math.pi):
+        cam = CameraInstance3DBoxes(
+            torch.tensor([[1.0, 1.65, 20.3, 3.9, 1.56, 1.6, yaw]]))
+        gt_bev = cam_boxes_to_bev(cam)
+        offset = (float(gt_bev.tensor[0, 6]) - head.dir_offset) % (2 * math.pi)
+        dir_bin = int(offset // math.pi)
+        bins.append(dir_bin)
+        for chosen, heading in ((dir_bin, yaw), (1 - dir_bin, yaw + math.pi)):
+            outs = encoded_outputs(head, gt_bev, chosen)
+            result = head.predict_by_feat(*outs, batch_input_metas=[meta])[0]
+            assert len(result.bboxes_3d) == 1
+            decoded = bev_boxes_to_cam(result.bboxes_3d).tensor[0]
+            # float32 encode -> decode of a box 20 m away: ~1e-5 rounding
+            torch.testing.assert_close(
+                decoded[:6], cam.tensor[0, :6], atol=1e-4, rtol=0)
+            error = (float(decoded[6]) - heading +
+                     math.pi) % (2 * math.pi) - math.pi
+            assert abs(error) < 1e-4, (yaw, chosen, float(decoded[6]))
+            gt = InstanceData(bboxes_3d=gt_bev, labels_3d=torch.tensor([CAR]))
+            loss_dir = float(
+                head.loss_by_feat(*outs, [gt], [meta])['loss_dir'][0])
+            if chosen == dir_bin:
+                assert loss_dir < 1e-6, yaw
+            else:  # a 40-logit margin the wrong way, weight 0.2
+                assert loss_dir > 1, yaw
+    assert bins[0] != bins[1] and bins[2] != bins[3]
 
 
 def test_bad_inputs(head, cfg):
