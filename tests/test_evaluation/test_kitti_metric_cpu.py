@@ -1,5 +1,8 @@
 """mmdet3d's unchanged ``KittiMetric`` on CPU, end to end, with the CPU
 rotated overlaps installed."""
+import logging
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -8,9 +11,10 @@ from mmdet3d.structures import (Box3DMode, CameraInstance3DBoxes,
                                 Det3DDataSample, points_cam2img)
 from mmengine import dump
 from mmengine.evaluator import Evaluator
+from mmengine.logging import MMLogger
 from mmengine.structures import InstanceData
 
-from dfm.evaluation import install_cpu_rotate_iou
+from dfm.evaluation import cpu_rotate_iou, install_cpu_rotate_iou
 
 CLASSES = ['Pedestrian', 'Cyclist', 'Car']
 # (l, h, w) in metres
@@ -197,3 +201,54 @@ def test_perturbed_and_empty_predictions_score_lower(kitti_split):
     for name in CLASSES:
         assert ap(empty, name, '3D', 'moderate') == 0.
         assert ap(empty, name, 'BEV', 'easy') == 0.
+
+
+@pytest.mark.skipif(
+    torch.cuda.is_available(),
+    reason='the CPU overlaps are not installed '
+    'where mmdet3d\'s CUDA kernel may run')
+def test_cpu_overlap_info_line_once_at_first_evaluation(
+        kitti_split, monkeypatch, tmp_path):
+    """Every tool (even ``create_data.py --help``) printed the INFO line
+    about the CPU overlaps at ``import dfm``; it must appear only when the
+    KITTI evaluation first uses them, and only once per process."""
+    monkeypatch.setattr(cpu_rotate_iou, '_first_use_logged', False)
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger = MMLogger.get_current_instance()
+    logger.addHandler(handler)
+    data_list = kitti_split[1][:2]
+    ann_file = str(tmp_path / 'kitti_infos_val.pkl')
+    dump(
+        dict(
+            metainfo=dict(
+                categories={
+                    name: i
+                    for i, name in enumerate(CLASSES)
+                },
+                dataset='kitti',
+                info_version='1.1'),
+            data_list=data_list), ann_file)
+    try:
+        # what ``import dfm`` runs: a fresh install (mmdet3d's module not
+        # yet replaced) logs nothing
+        monkeypatch.delitem(sys.modules, cpu_rotate_iou.ROTATE_IOU_MODULE)
+        assert install_cpu_rotate_iou() is True
+        assert not records
+        for seed in (3, 4):
+            rng = np.random.default_rng(seed)
+            evaluate(ann_file, [
+                lidar_predictions(info['instances'], rng) for info in data_list
+            ])
+    finally:
+        logger.removeHandler(handler)
+    lines = [
+        r.getMessage() for r in records
+        if 'rotate_iou_cpu_eval' in r.getMessage()
+    ]
+    assert lines == [
+        'mmdet3d KITTI evaluation: rotated BEV overlaps use '
+        'dfm.evaluation.rotate_iou_cpu_eval (numba CUDA kernel unusable '
+        'here)'
+    ]

@@ -91,6 +91,26 @@ def _candidate_pairs(boxes: np.ndarray, query_boxes: np.ndarray) -> np.ndarray:
     return np.concatenate(pairs, axis=0)
 
 
+#: Why the CPU overlaps are installed (logged at their first use), or None
+#: while mmdet3d's own module is in place.
+_install_reason: Optional[str] = None
+_first_use_logged = False
+
+
+def _log_first_use() -> None:
+    """Log, once per process, that mmdet3d's KITTI evaluation computes its
+    rotated overlaps here (only when it was installed in mmdet3d's place,
+    not for direct calls)."""
+    global _first_use_logged
+    if _install_reason is None or _first_use_logged:
+        return
+    _first_use_logged = True
+    print_log(
+        'mmdet3d KITTI evaluation: rotated BEV overlaps use '
+        f'dfm.evaluation.rotate_iou_cpu_eval ({_install_reason})',
+        logger='current')
+
+
 def rotate_iou_cpu_eval(boxes: Union[np.ndarray, torch.Tensor],
                         query_boxes: Union[np.ndarray, torch.Tensor],
                         criterion: int = -1,
@@ -121,6 +141,7 @@ def rotate_iou_cpu_eval(boxes: Union[np.ndarray, torch.Tensor],
         ``(N, K)`` float32 array; entry ``[n, k]`` relates ``boxes[n]`` and
         ``query_boxes[k]``.
     """
+    _log_first_use()
     boxes = _as_boxes(boxes, 'boxes')
     query_boxes = _as_boxes(query_boxes, 'query_boxes')
     overlaps = np.zeros((len(boxes), len(query_boxes)), dtype=np.float64)
@@ -191,7 +212,9 @@ def install_cpu_rotate_iou(force: bool = False) -> bool:
     the ``kitti_utils`` package if that is imported, and rebinds
     ``rotate_iou_gpu_eval`` in ``kitti_utils.eval`` if that module holds the
     name at module level. Works before or after mmdet3d's evaluation modules
-    are imported, imports nothing of mmdet3d itself, and is idempotent.
+    are imported, imports nothing of mmdet3d itself, and is idempotent. It
+    logs nothing: an INFO line says so once, when the evaluation first
+    computes overlaps with it (so ``import dfm`` stays silent).
 
     Args:
         force: install even where the CUDA kernel is usable.
@@ -213,9 +236,7 @@ def install_cpu_rotate_iou(force: bool = False) -> bool:
     eval_module = sys.modules.get(KITTI_EVAL_MODULE)
     if eval_module is not None and hasattr(eval_module, 'rotate_iou_gpu_eval'):
         eval_module.rotate_iou_gpu_eval = rotate_iou_cpu_eval
-    reason = 'on request' if force else 'numba CUDA kernel unusable here'
-    print_log(
-        'mmdet3d KITTI evaluation: rotated BEV overlaps use '
-        f'dfm.evaluation.rotate_iou_cpu_eval ({reason})',
-        logger='current')
+    global _install_reason
+    _install_reason = ('on request'
+                       if force else 'numba CUDA kernel unusable here')
     return True
