@@ -253,3 +253,221 @@ def add_depth_legend(rgb: np.ndarray,
         cv2.putText(rgb, text, (x, y0 - 4), cv2.FONT_HERSHEY_SIMPLEX, scale,
                     (255, 255, 255), 1, cv2.LINE_AA)
     return rgb
+
+
+#: Colour (RGB) of the pixels of a colour bar's backing box.
+COLORBAR_BACKING_RGB = (24, 24, 24)
+#: Depths (metres) labelled on a depth colour bar, where inside its range.
+DEPTH_TICKS = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 40.0, 60.0,
+               80.0, 100.0)
+
+
+def colorbar_depths(depth_range: Tuple[float, float],
+                    num_rows: int) -> np.ndarray:
+    """Depth of each row of the colour bar of :func:`depth_to_rgb`: inverse
+    depth falls linearly from the top row (``min``, near) to the bottom row
+    (``max``, far), so every row of the bar has the colour that the depth
+    picture gives to that depth.
+
+    Args:
+        depth_range: ``(min, max)`` metres.
+        num_rows: number of rows ``R >= 2``.
+
+    Returns:
+        ``(R,)`` float64 depths, increasing.
+    """
+    low, high = float(depth_range[0]), float(depth_range[1])
+    if not 0 < low < high:
+        raise ValueError(f'depth_range: expected 0 < min < max, got '
+                         f'{tuple(depth_range)}')
+    if num_rows < 2:
+        raise ValueError(f'num_rows must be >= 2, got {num_rows}')
+    inverse = np.linspace(1.0 / low, 1.0 / high, int(num_rows))
+    depths = 1.0 / inverse
+    depths[[0, -1]] = low, high  # exact ends despite rounding
+    return depths
+
+
+def error_to_rgb(error: np.ndarray,
+                 valid: np.ndarray,
+                 max_error: float,
+                 background: Optional[np.ndarray] = None,
+                 colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """Colour an absolute-error map, clipped to ``[0, max_error]`` (0 =
+    the colormap's low end, dark blue for turbo; ``max_error`` and above =
+    its high end, dark red).
+
+    Args:
+        error: ``(H, W)`` metres (read where ``valid``).
+        valid: ``(H, W)`` bool: the pixels with an error (e.g. LiDAR).
+        max_error: clip value (metres, > 0).
+        background: ``(H, W, 3)`` uint8 RGB shown elsewhere (default black).
+        colormap: cv2 colormap.
+
+    Returns:
+        ``(H, W, 3)`` uint8 RGB.
+    """
+    if not max_error > 0:
+        raise ValueError(f'max_error must be positive, got {max_error}')
+    error = np.asarray(error, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    if error.ndim != 2 or valid.shape != error.shape:
+        raise ValueError(f'error {error.shape} and valid {valid.shape}: '
+                         'expected the same (H, W)')
+    scaled = np.clip(np.where(valid, error, 0.0) / max_error, 0.0, 1.0)
+    gray = np.round(scaled * 255).astype(np.uint8)
+    rgb = cv2.applyColorMap(gray, colormap)[..., ::-1]
+    if background is None:
+        out = np.zeros((*error.shape, 3), dtype=np.uint8)
+    else:
+        out = np.array(background, dtype=np.uint8, copy=True)
+        if out.shape != (*error.shape, 3):
+            raise ValueError(f'background: expected {(*error.shape, 3)}, '
+                             f'got {out.shape}')
+    out[valid] = rgb[valid]
+    return out
+
+
+def dilate_sparse(values: np.ndarray, valid: np.ndarray,
+                  radius: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Spread a sparse map (e.g. LiDAR pixels) to its ``(2r+1)^2``
+    neighbourhood so it stays visible when the picture is shrunk: each
+    pixel takes the largest value of the valid pixels around it.
+
+    Args:
+        values: ``(H, W)`` non-negative values, read where ``valid``.
+        valid: ``(H, W)`` bool.
+        radius: ``r >= 0`` (0: unchanged).
+
+    Returns:
+        tuple: ``(H, W)`` float32 values and bool validity.
+    """
+    values = np.where(valid, np.asarray(values, dtype=np.float32), -1.0)
+    if radius > 0:
+        kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+        values = cv2.dilate(values.astype(np.float32), kernel)
+    spread = values >= 0
+    return np.where(spread, values, 0.0).astype(np.float32), spread
+
+
+def put_text(rgb: np.ndarray, text: str, org: Tuple[int, int], scale: float,
+             color: Tuple[int, int, int]) -> None:
+    cv2.putText(rgb, text, (int(org[0]), int(org[1])),
+                cv2.FONT_HERSHEY_SIMPLEX, scale, color,
+                max(1, int(round(scale * 2))), cv2.LINE_AA)
+
+
+def text_scale(picture_height: int) -> float:
+    """cv2 font scale for labels of a ``picture_height``-row picture."""
+    return float(np.clip(picture_height / 800.0, 0.3, 1.0))
+
+
+def add_colorbar(rgb: np.ndarray,
+                 bar_colors: np.ndarray,
+                 ticks: Sequence[Tuple[int, str]],
+                 title: str = '') -> Tuple[np.ndarray, Tuple[int, int]]:
+    """Draw a vertical, labelled colour bar at the right edge of a picture,
+    on a dark backing box.
+
+    Args:
+        rgb: ``(H, W, 3)`` uint8 picture (changed in place).
+        bar_colors: ``(R, 3)`` uint8 colour of each bar row, top first
+            (``R <= H``).
+        ticks: ``(row, label)`` pairs: a tick mark and its label at bar row
+            ``row``.
+        title: drawn above the bar.
+
+    Returns:
+        tuple: the picture and ``(x0, y0)``, the picture pixel of the bar's
+        top-left corner (bar row ``r`` is picture row ``y0 + r``).
+    """
+    height, width = rgb.shape[:2]
+    bar_colors = np.asarray(bar_colors, dtype=np.uint8)
+    num_rows = len(bar_colors)
+    scale = text_scale(height)
+    (label_w, label_h), _ = cv2.getTextSize(
+        max([text for _, text in ticks] + [title], key=len),
+        cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    bar_w = max(6, width // 80)
+    margin = max(3, label_h // 2)
+    box_w = bar_w + label_w + 4 * margin
+    x0 = width - margin - bar_w
+    y0 = (height - num_rows) // 2
+    if num_rows > height or box_w > width:
+        raise ValueError(f'colour bar ({num_rows} rows, {box_w} px wide) '
+                         f'does not fit a {height}x{width} picture')
+    top = max(y0 - (2 * label_h + 2 * margin if title else label_h), 0)
+    bottom = min(y0 + num_rows + label_h, height)
+    rgb[top:bottom, width - box_w:] = COLORBAR_BACKING_RGB
+    rgb[y0:y0 + num_rows, x0:x0 + bar_w] = bar_colors[:, None]
+    for row, text in ticks:
+        y = y0 + int(row)
+        rgb[y, x0 - margin:x0] = 255
+        (text_w, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale,
+                                         1)
+        put_text(rgb, text, (x0 - 2 * margin - text_w, y + label_h // 2),
+                 scale, (255, 255, 255))
+    if title:
+        put_text(rgb, title, (width - box_w + margin, y0 - margin), scale,
+                 (255, 255, 255))
+    return rgb, (x0, y0)
+
+
+def add_depth_colorbar(
+    rgb: np.ndarray,
+    depth_range: Tuple[float, float],
+    colormap: int = cv2.COLORMAP_MAGMA
+) -> Tuple[np.ndarray, Tuple[int, int], np.ndarray]:
+    """Draw the labelled colour bar of :func:`depth_to_rgb` (inverse depth:
+    near on top, bright) at the right edge of a depth picture, with ticks
+    at the :data:`DEPTH_TICKS` inside the range and at both ends.
+
+    Args:
+        rgb: ``(H, W, 3)`` uint8 depth picture (changed in place).
+        depth_range: ``(min, max)`` metres of the picture's colours.
+        colormap: the colormap of the picture.
+
+    Returns:
+        tuple: the picture, ``(x0, y0)`` of the bar's top-left pixel and the
+        ``(R,)`` depth of each bar row (:func:`colorbar_depths`).
+    """
+    num_rows = max(int(rgb.shape[0] * 0.7), 2)
+    depths = colorbar_depths(depth_range, num_rows)
+    colors = depth_to_rgb(depths[:, None], np.ones((num_rows, 1), bool),
+                          depth_range, colormap)[:, 0]
+    low, high = depths[0], depths[-1]
+    inner = [d for d in DEPTH_TICKS if low * 1.15 < d < high / 1.15]
+    ticks = [(int(np.argmin(np.abs(depths - d))), f'{d:g} m')
+             for d in [low, *inner, high]]
+    # drop labels that would overlap the one above
+    min_gap = max(int(12 * text_scale(rgb.shape[0]) / 0.4), 8)
+    kept = [ticks[0]]
+    for tick in ticks[1:]:
+        if tick[0] - kept[-1][0] >= min_gap:
+            kept.append(tick)
+    if kept[-1] != ticks[-1]:
+        kept[-1] = ticks[-1]
+    rgb, origin = add_colorbar(rgb, colors, kept, 'depth')
+    return rgb, origin, depths
+
+
+def add_error_colorbar(rgb: np.ndarray,
+                       max_error: float,
+                       colormap: int = cv2.COLORMAP_TURBO
+                       ) -> Tuple[np.ndarray, Tuple[int, int]]:
+    """Draw the labelled colour bar of :func:`error_to_rgb` (0 m at the
+    bottom, ``>= max_error`` on top) at the right edge of an error picture.
+
+    Returns:
+        tuple: the picture and ``(x0, y0)`` of the bar's top-left pixel.
+    """
+    num_rows = max(int(rgb.shape[0] * 0.7), 2)
+    errors = np.linspace(max_error, 0.0, num_rows)
+    colors = error_to_rgb(
+        errors[:, None],
+        np.ones((num_rows, 1), bool),
+        max_error,
+        colormap=colormap)[:, 0]
+    ticks = [(0, f'>={max_error:g} m'),
+             (num_rows // 2, f'{max_error / 2:g} m'), (num_rows - 1, '0 m')]
+    return add_colorbar(rgb, colors, ticks, '|error|')

@@ -21,23 +21,67 @@ are drawn on the original current image that the hook loads from
 """
 from typing import Dict, List, Optional, Sequence, Tuple
 
+import cv2
 import mmcv
 import numpy as np
+import torch
 from mmdet3d.registry import VISUALIZERS
 from mmdet3d.structures import CameraInstance3DBoxes, Det3DDataSample
 from mmdet3d.visualization import Det3DLocalVisualizer
 from mmengine.dist import master_only
 from mmengine.structures import InstanceData
 
-from ..datasets.transforms import lift_pixel_matrix
-from .drawing import (BOX_EDGES, FOOTPRINT, FRONT_DIAGONALS, add_depth_legend,
-                      class_palette, clip_segments, depth_to_rgb,
-                      map_to_original_image, project_box_edges, weight_to_rgb)
+from ..geometry import points_to_depth_map, unproject_pixels
+from .drawing import (BOX_EDGES, FOOTPRINT, FRONT_DIAGONALS,
+                      add_depth_colorbar, add_error_colorbar, class_palette,
+                      clip_segments, depth_to_rgb, dilate_sparse, error_to_rgb,
+                      map_to_original_image, project_box_edges, put_text,
+                      text_scale, weight_to_rgb)
+from .matching import depth_abs_error, match_boxes
+from .panel import compose_panel
 
 #: Default bird's-eye-view extent ``(x_min, x_max, z_min, z_max)`` in metres
 #: of the camera frame (x right, z forward): the KITTI detection range.
 DEFAULT_BEV_RANGE = (-30.4, 30.4, 0.0, 59.6)
+#: Default depth range of the depth colours (metres): the paper's KITTI
+#: depth bins.
+DEFAULT_DEPTH_RANGE = (2.0, 59.6)
+#: Colour (RGB) of the ground-truth boxes (all classes).
 GT_RGB = (60, 220, 60)
+#: Colour (RGB) of the LiDAR points in the bird's-eye view.
+LIDAR_RGB = (90, 90, 110)
+#: Absolute depth errors are clipped here in the error picture (metres).
+DEFAULT_MAX_DEPTH_ERROR = 5.0
+
+
+def lift_pixel_matrix(mat: np.ndarray) -> np.ndarray:
+    """The ``(4, 4)`` lift of a ``(3, 3)`` pixel matrix, acting on the
+    homogeneous pixels ``(u*d, v*d, d, 1)`` of ``cam2img`` (conventions,
+    "Augmentation")."""
+    lifted = np.eye(4)
+    lifted[:3, :3] = np.asarray(mat, dtype=np.float64)
+    return lifted
+
+
+def _as_points(points: Optional[np.ndarray],
+               name: str) -> Optional[np.ndarray]:
+    if points is None:
+        return None
+    array = np.asarray(points, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] < 3:
+        raise ValueError(f'{name}: expected (P, 3+) points in the camera '
+                         f'frame, got shape {array.shape}')
+    return array[:, :3]
+
+
+def match_tags(matches: Dict[str, np.ndarray]) -> List[str]:
+    """``IoU 0.42 | 0.8 m`` (3D IoU and centre error) per matched
+    prediction of :func:`match_boxes`, ``no GT`` for the others."""
+    return [
+        f'IoU {iou:.2f} | {error:.1f} m' if index >= 0 else 'no GT'
+        for index, iou, error in zip(matches['gt_index'], matches['iou_3d'],
+                                     matches['centre_error_m'])
+    ]
 
 
 def _as_camera_boxes(boxes, name: str) -> CameraInstance3DBoxes:
@@ -98,6 +142,14 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
             bird's-eye view, metres in the camera frame.
         bev_pixels_per_metre (float): Scale of the bird's-eye view.
         line_width (float): Box line width (pixels).
+        depth_range (tuple): ``(min, max)`` metres of the depth colours of
+            the panels that :meth:`add_datasample` writes.
+        fusion_stride (int): Stride of ``pred_fusion_weight`` on the input
+            image (the depth head's feature stride).
+        save_panels (bool): :meth:`add_datasample` also writes the
+            per-frame panel (:meth:`render_panel`) beside ``out_file`` as
+            ``<stem>_panel.jpg`` (DfM samples with a depth map).
+        panel_tile_width (int): Width of the image tiles of the panels.
         **kwargs: Passed to ``Det3DLocalVisualizer`` (``vis_backends``,
             ``save_dir``, ...).
     """
@@ -107,6 +159,10 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
                  bev_range: Sequence[float] = DEFAULT_BEV_RANGE,
                  bev_pixels_per_metre: float = 10.0,
                  line_width: float = 2.0,
+                 depth_range: Sequence[float] = DEFAULT_DEPTH_RANGE,
+                 fusion_stride: int = 4,
+                 save_panels: bool = True,
+                 panel_tile_width: int = 640,
                  **kwargs) -> None:
         super().__init__(name=name, line_width=line_width, **kwargs)
         if len(bev_range) != 4 or not (bev_range[0] < bev_range[1]
@@ -118,6 +174,13 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
                              f'{bev_pixels_per_metre}')
         self.bev_range = tuple(float(v) for v in bev_range)
         self.bev_pixels_per_metre = float(bev_pixels_per_metre)
+        if len(depth_range) != 2 or not 0 < depth_range[0] < depth_range[1]:
+            raise ValueError('depth_range: expected (min, max) with 0 < min '
+                             f'< max, got {depth_range}')
+        self.depth_range = (float(depth_range[0]), float(depth_range[1]))
+        self.fusion_stride = int(fusion_stride)
+        self.save_panels = bool(save_panels)
+        self.panel_tile_width = int(panel_tile_width)
 
     def _colors(self, labels: np.ndarray,
                 num_classes: int) -> List[Tuple[int, int, int]]:
@@ -138,14 +201,15 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
             colors=colors,
             line_widths=line_width)
 
-    def draw_camera_boxes_3d(
-        self,
-        bboxes_3d: CameraInstance3DBoxes,
-        cam2img: np.ndarray,
-        labels: np.ndarray,
-        scores: Optional[np.ndarray] = None,
-        class_names: Sequence[str] = ()
-    ) -> None:
+    def draw_camera_boxes_3d(self,
+                             bboxes_3d: CameraInstance3DBoxes,
+                             cam2img: np.ndarray,
+                             labels: np.ndarray,
+                             scores: Optional[np.ndarray] = None,
+                             class_names: Sequence[str] = (),
+                             tags: Optional[Sequence[str]] = None,
+                             color: Optional[Tuple[int, int, int]] = None,
+                             with_text: bool = True) -> None:
         """Draw 3D boxes (edges and front-face diagonals) projected on the
         image set with ``set_image``, with a ``class score`` tag.
 
@@ -155,6 +219,11 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
             labels: ``(M,)`` class indices.
             scores: ``(M,)`` or None.
             class_names: names of the class indices.
+            tags: ``(M,)`` texts appended to the tags (e.g. the matched
+                IoU), or None.
+            color: one RGB colour for all boxes (e.g. :data:`GT_RGB`);
+                default: the class colours.
+            with_text: draw the tags.
         """
         bboxes_3d = _as_camera_boxes(bboxes_3d, 'bboxes_3d')
         labels = np.asarray(labels, dtype=np.int64).reshape(-1)
@@ -165,7 +234,11 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
             return
         img_hw = (self.height, self.width)
         corners = bboxes_3d.corners.numpy()
-        colors = self._colors(labels, len(class_names))
+        colors = self._colors(
+            labels,
+            len(class_names)) if color is None else [color] * len(labels)
+        if tags is not None and len(tags) != len(labels):
+            raise ValueError(f'tags: {len(tags)} for {len(labels)} boxes')
         diagonals, diagonal_owner = project_box_edges(corners, cam2img, img_hw,
                                                       FRONT_DIAGONALS)
         self._draw_segments(diagonals, [colors[i] for i in diagonal_owner],
@@ -175,13 +248,14 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
         self._draw_segments(segments, [colors[i] for i in owner],
                             self.line_width)
         texts, positions, text_colors = [], [], []
-        for box in np.unique(owner):
+        for box in (np.unique(owner) if with_text else []):
             points = segments[owner == box].reshape(-1, 2)
             name = (
                 class_names[labels[box]]
                 if labels[box] < len(class_names) else str(labels[box]))
-            texts.append(name if scores is
-                         None else f'{name} {float(scores[box]):.2f}')
+            text = name if scores is None else (
+                f'{name} {float(scores[box]):.2f}')
+            texts.append(text if tags is None else f'{text} | {tags[box]}')
             positions.append(points.min(axis=0) + 0.5)
             text_colors.append(colors[box])
         if texts:
@@ -232,25 +306,45 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
                                       (-0.5, height - 0.5))
         return clipped, owner[keep]
 
-    def draw_bev(
-        self,
-        bboxes_3d: CameraInstance3DBoxes,
-        labels: np.ndarray,
-        cam2img: Optional[np.ndarray] = None,
-        img_width: Optional[int] = None,
-        gt_bboxes_3d: Optional[CameraInstance3DBoxes] = None,
-        class_names: Sequence[str] = ()
-    ) -> np.ndarray:
-        """Bird's-eye view: 10 m range rings, the camera's horizontal field
-        of view (from ``cam2img`` and ``img_width``), ground-truth
-        footprints (green) and predicted footprints with heading ticks
-        (class colours).
+    def draw_bev(self,
+                 bboxes_3d: CameraInstance3DBoxes,
+                 labels: np.ndarray,
+                 cam2img: Optional[np.ndarray] = None,
+                 img_width: Optional[int] = None,
+                 gt_bboxes_3d: Optional[CameraInstance3DBoxes] = None,
+                 class_names: Sequence[str] = (),
+                 lidar_points_cam: Optional[np.ndarray] = None,
+                 tags: Optional[Sequence[str]] = None) -> np.ndarray:
+        """Bird's-eye view: LiDAR points (one pixel each), 10 m range
+        rings, the camera's horizontal field of view (from ``cam2img`` and
+        ``img_width``), ground-truth footprints (green) and predicted
+        footprints with heading ticks (class colours), and a legend.
+
+        Args:
+            bboxes_3d: ``(M, 7)`` predicted camera boxes.
+            labels: ``(M,)`` their class indices.
+            cam2img: ``(4, 4)`` projection of the image, for the field of
+                view.
+            img_width: width of that image.
+            gt_bboxes_3d: ``(G, 7)`` ground-truth camera boxes.
+            class_names: names of the class indices.
+            lidar_points_cam: ``(P, 3)`` LiDAR points in the camera frame.
+            tags: ``(M,)`` texts written beside the predicted boxes (e.g.
+                their matched IoU and centre error).
 
         Returns:
             ``(H_bev, W_bev, 3)`` uint8 RGB (see :meth:`bev_canvas_shape`).
         """
         height, width = self.bev_canvas_shape()
-        self.set_image(np.full((height, width, 3), 255, dtype=np.uint8))
+        canvas = np.full((height, width, 3), 255, dtype=np.uint8)
+        points = _as_points(lidar_points_cam, 'lidar_points_cam')
+        if points is not None and len(points):
+            cols, rows = np.floor(self.bev_pixels(points[:, [0, 2]]) +
+                                  0.5).astype(np.int64).T
+            inside = (cols >= 0) & (cols < width) & (rows >= 0) & (
+                rows < height)
+            canvas[rows[inside], cols[inside]] = LIDAR_RGB
+        self.set_image(canvas)
         x_min, x_max, z_min, z_max = self.bev_range
         angles = np.linspace(0, np.pi, 91)
         rings = []
@@ -283,11 +377,14 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
                 segments, _ = self._bev_segments(gt.corners.numpy())
                 self._draw_segments(segments, [GT_RGB] * len(segments),
                                     self.line_width + 1)
-        legend = ['range rings every 10 m']
-        legend_colors = [(90, 90, 90)]
+        legend = ['range rings every 10 m', 'prediction (class colours)']
+        legend_colors = [(90, 90, 90), (40, 40, 40)]
         if gt_bboxes_3d is not None:
             legend.append('ground truth')
             legend_colors.append(GT_RGB)
+        if points is not None:
+            legend.append('LiDAR points')
+            legend_colors.append(LIDAR_RGB)
         self.draw_texts(
             legend,
             np.array([[8.0, 8.0 + 18.0 * i] for i in range(len(legend))]),
@@ -297,9 +394,26 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
         if len(bboxes_3d):
             labels = np.asarray(labels, dtype=np.int64).reshape(-1)
             colors = self._colors(labels, len(class_names))
-            segments, owner = self._bev_segments(bboxes_3d.corners.numpy())
+            corners = bboxes_3d.corners.numpy()
+            segments, owner = self._bev_segments(corners)
             self._draw_segments(segments, [colors[i] for i in owner],
                                 self.line_width)
+            if tags is not None:
+                if len(tags) != len(bboxes_3d):
+                    raise ValueError(f'tags: {len(tags)} for '
+                                     f'{len(bboxes_3d)} boxes')
+                centres = self.bev_pixels(
+                    corners[:, FOOTPRINT][..., [0, 2]].mean(axis=1))
+                shown = (centres[:, 0] >= 0) & (centres[:, 0] < width) & (
+                    centres[:, 1] >= 0) & (
+                        centres[:, 1] < height)
+                if shown.any():
+                    self.draw_texts(
+                        [t for t, ok in zip(tags, shown) if ok],
+                        centres[shown] + [8.0, 0.5],
+                        colors=[c for c, ok in zip(colors, shown) if ok],
+                        font_sizes=9,
+                        vertical_alignments='center')
         return self.get_image()
 
     def _current_image(self, data_input: dict, metainfo: dict) -> np.ndarray:
@@ -414,18 +528,115 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
             if not out_file.endswith(('.png', '.jpg')):
                 out_file = f'{out_file}.png'
             mmcv.imwrite(drawn[..., ::-1], out_file)
+            if self.save_panels and 'pred_depth_map' in data_sample and \
+                    not metainfo.get('flip', False):
+                panel = self._sample_panel(image, data_sample, cam2img,
+                                           class_names, pred_score_thr)
+                stem = out_file.rsplit('.', 1)[0]
+                mmcv.imwrite(panel[..., ::-1], f'{stem}_panel.jpg')
         else:
             self.add_image(name, drawn, step)
 
-    def render(self,
-               image: np.ndarray,
-               data_sample,
-               class_names: Sequence[str],
-               cam2img: np.ndarray,
-               depth_range: Tuple[float, float],
-               pred_score_thr: float = 0.3,
-               gt_bboxes_3d: Optional[CameraInstance3DBoxes] = None,
-               fusion_stride: int = 4) -> Dict[str, np.ndarray]:
+    def _sample_panel(self, image: np.ndarray, data_sample: Det3DDataSample,
+                      cam2img: np.ndarray, class_names: Sequence[str],
+                      pred_score_thr: float) -> np.ndarray:
+        """The panel of a DfM test sample: its ground truth (the
+        ``eval_ann_info`` boxes of a test pipeline, else
+        ``gt_instances_3d``) and the LiDAR points of its ``gt_depth_map``
+        (back-projected with the sample's ``cam2img``), when present."""
+        gt = None
+        eval_ann = data_sample.get('eval_ann_info') or {}
+        if eval_ann.get('gt_bboxes_3d') is not None:
+            gt = eval_ann['gt_bboxes_3d']
+        elif 'gt_instances_3d' in data_sample and \
+                'bboxes_3d' in data_sample.gt_instances_3d:
+            gt = data_sample.gt_instances_3d.bboxes_3d
+        if gt is not None and not isinstance(gt, CameraInstance3DBoxes):
+            gt = None  # LiDAR-frame boxes: not drawn on the camera pictures
+        points = None
+        if 'gt_depth_map' in data_sample:
+            depth_map = data_sample.gt_depth_map.detach().cpu()
+            rows, cols = torch.nonzero(depth_map > 0, as_tuple=True)
+            uv = torch.stack([cols, rows], -1).double()
+            sample_cam2img = torch.as_tensor(
+                np.asarray(data_sample.metainfo['cam2img'][0], np.float64))
+            points = unproject_pixels(uv, depth_map[rows, cols].double(),
+                                      sample_cam2img).numpy()
+        pictures = self.render(
+            image,
+            data_sample,
+            class_names,
+            cam2img,
+            self.depth_range,
+            pred_score_thr=pred_score_thr,
+            gt_bboxes_3d=gt,
+            fusion_stride=self.fusion_stride,
+            lidar_points_cam=points)
+        return self.render_panel(pictures, self.panel_tile_width)
+
+    def evaluate(self,
+                 data_sample,
+                 cam2img: np.ndarray,
+                 ori_hw: Tuple[int, int],
+                 gt_bboxes_3d: Optional[CameraInstance3DBoxes] = None,
+                 lidar_points_cam: Optional[np.ndarray] = None,
+                 pred_score_thr: Optional[float] = None) -> Dict:
+        """How far the prediction is from the ground truth and the LiDAR.
+
+        Args:
+            data_sample (Det3DDataSample): prediction of ``DfMDetector``
+                (``pred_instances_3d``, ``pred_depth_map``) with the
+                pipeline's ``img_aug_mat``.
+            cam2img: ``(4, 4)`` projection of the original image.
+            ori_hw: ``(H, W)`` of the original image.
+            gt_bboxes_3d: ``(G, 7)`` ground-truth camera boxes, or None.
+            lidar_points_cam: ``(P, 3)`` LiDAR points in the camera frame,
+                or None.
+            pred_score_thr: only the predictions with at least this score
+                (None: all).
+
+        Returns:
+            dict: ``keep`` ``(M,)`` bool (the predictions evaluated),
+            ``matches`` (:func:`match_boxes` of the kept predictions, or
+            None without ground truth) and ``depth_error``
+            (:func:`depth_abs_error` on the original image, or None without
+            LiDAR).
+        """
+        pred = data_sample.pred_instances_3d
+        scores = pred.scores_3d.detach().cpu().numpy()
+        keep = np.ones(len(scores), dtype=bool) if pred_score_thr is None \
+            else scores >= pred_score_thr
+        matches = None
+        if gt_bboxes_3d is not None:
+            boxes = CameraInstance3DBoxes(
+                pred.bboxes_3d.tensor.detach().cpu()[torch.from_numpy(keep)])
+            matches = match_boxes(
+                boxes, scores[keep],
+                _as_camera_boxes(gt_bboxes_3d, 'gt_bboxes_3d'))
+        depth_error = None
+        points = _as_points(lidar_points_cam, 'lidar_points_cam')
+        if points is not None and 'pred_depth_map' in data_sample:
+            aug = np.asarray(
+                data_sample.metainfo['img_aug_mat'][0], dtype=np.float64)
+            depth, valid = map_to_original_image(
+                data_sample.pred_depth_map.cpu().numpy(), aug, ori_hw)
+            lidar_depth = points_to_depth_map(points, cam2img, ori_hw)
+            depth_error = depth_abs_error(depth, valid, lidar_depth)
+        return dict(keep=keep, matches=matches, depth_error=depth_error)
+
+    def render(
+        self,
+        image: np.ndarray,
+        data_sample,
+        class_names: Sequence[str],
+        cam2img: np.ndarray,
+        depth_range: Tuple[float, float],
+        pred_score_thr: float = 0.3,
+        gt_bboxes_3d: Optional[CameraInstance3DBoxes] = None,
+        fusion_stride: int = 4,
+        lidar_points_cam: Optional[np.ndarray] = None,
+        max_depth_error: float = DEFAULT_MAX_DEPTH_ERROR
+    ) -> Dict[str, np.ndarray]:
         """All the pictures of one DfM prediction, in the original image
         geometry.
 
@@ -439,17 +650,27 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
             cam2img: ``(4, 4)`` projection of the original image.
             depth_range: ``(min, max)`` depth of the colour map (metres).
             pred_score_thr: boxes with lower scores are not drawn.
-            gt_bboxes_3d: ground-truth camera boxes for the bird's-eye view.
+            gt_bboxes_3d: ``(G, 7)`` ground-truth camera boxes: drawn in
+                green on the image and in the bird's-eye view, and each
+                drawn prediction tagged with its matched IoU and centre
+                error (:func:`match_boxes`).
             fusion_stride: stride of ``pred_fusion_weight`` on the input
                 image (the depth head's feature stride).
+            lidar_points_cam: ``(P, 3)`` LiDAR points in the camera frame:
+                drawn in the bird's-eye view, and the depth error picture.
+            max_depth_error: clip of the error colours (metres).
 
         Returns:
             dict: ``boxes`` ``(H, W, 3)`` (3D boxes on the image), ``bev``
             (see :meth:`draw_bev`), ``depth`` ``(H, W, 3)`` (inverse depth,
-            near = bright, grey where nothing was predicted) and, for fused
-            models, ``fusion`` ``(2H, W, 3)``: the stereo weight (white = 1,
-            matching; black = 0, monocular; dark red = not predicted) above
-            the image, as in the paper's Fig. 5. All uint8 RGB.
+            near = bright, grey where nothing was predicted, with a
+            labelled colour bar in metres), with LiDAR ``error`` ``(H, W,
+            3)`` (``|depth - LiDAR depth|`` on the LiDAR pixels, clipped,
+            over the dimmed image, with the frame's median printed) and, for
+            fused models, ``fusion`` ``(2H, W, 3)``: the stereo weight
+            (white = 1, matching; black = 0, monocular; dark red = not
+            predicted) above the image, as in the paper's Fig. 5. All uint8
+            RGB.
         """
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3:
@@ -461,22 +682,52 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
                              'the pictures are drawn in the original image')
         ori_hw = image.shape[:2]
         aug = np.asarray(meta['img_aug_mat'][0], dtype=np.float64)
+        points = _as_points(lidar_points_cam, 'lidar_points_cam')
+        gt = None if gt_bboxes_3d is None else _as_camera_boxes(
+            gt_bboxes_3d, 'gt_bboxes_3d')
+        stats = self.evaluate(data_sample, cam2img, ori_hw, gt, points,
+                              pred_score_thr)
+        keep = stats['keep']
         pred: InstanceData = data_sample.pred_instances_3d
-        keep = (pred.scores_3d >= pred_score_thr).cpu().numpy()
-        boxes = pred.bboxes_3d[keep]
+        boxes = CameraInstance3DBoxes(
+            pred.bboxes_3d.tensor.detach().cpu()[torch.from_numpy(keep)])
         labels = pred.labels_3d.cpu().numpy()[keep]
         scores = pred.scores_3d.cpu().numpy()[keep]
-        boxes = CameraInstance3DBoxes(boxes.tensor.cpu())
+        tags = None if stats['matches'] is None else match_tags(
+            stats['matches'])
 
         self.set_image(image)
-        self.draw_camera_boxes_3d(boxes, cam2img, labels, scores, class_names)
+        if gt is not None:
+            self.draw_camera_boxes_3d(
+                gt,
+                cam2img,
+                np.zeros(len(gt), np.int64),
+                color=GT_RGB,
+                with_text=False)
+        self.draw_camera_boxes_3d(boxes, cam2img, labels, scores, class_names,
+                                  tags)
+        if gt is not None:
+            font_size = int(np.clip(ori_hw[0] // 30, 7, 12))
+            self.draw_texts(['prediction (class colours)', 'ground truth'],
+                            np.array([[6.0, 6.0], [6.0,
+                                                   6.0 + 1.8 * font_size]]),
+                            colors=[(255, 255, 255), GT_RGB],
+                            font_sizes=font_size,
+                            bboxes=dict(
+                                facecolor='black',
+                                alpha=0.6,
+                                pad=1.0,
+                                edgecolor='none'))
         out = dict(boxes=self.get_image())
-        out['bev'] = self.draw_bev(boxes, labels, cam2img, ori_hw[1],
-                                   gt_bboxes_3d, class_names)
+        out['bev'] = self.draw_bev(boxes, labels, cam2img, ori_hw[1], gt,
+                                   class_names, points, tags)
         depth = data_sample.pred_depth_map.cpu().numpy()
         depth, valid = map_to_original_image(depth, aug, ori_hw)
-        out['depth'] = add_depth_legend(
-            depth_to_rgb(depth, valid, depth_range), depth_range)
+        out['depth'] = add_depth_colorbar(
+            depth_to_rgb(depth, valid, depth_range), depth_range)[0]
+        if stats['depth_error'] is not None:
+            out['error'] = self.draw_depth_error(image, stats['depth_error'],
+                                                 max_depth_error)
         if 'pred_fusion_weight' in data_sample:
             weight, valid = map_to_original_image(
                 data_sample.pred_fusion_weight.cpu().numpy(),
@@ -487,3 +738,53 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
             out['fusion'] = np.concatenate(
                 [weight_to_rgb(weight, valid), image], axis=0)
         return out
+
+    @staticmethod
+    def draw_depth_error(image: np.ndarray, depth_error: Dict,
+                         max_depth_error: float) -> np.ndarray:
+        """The depth-error picture: ``|depth - LiDAR depth|`` of
+        :func:`depth_abs_error` on its LiDAR pixels (each spread to its 3x3
+        or larger neighbourhood, the largest error winning, so they stay
+        visible when shrunk), clipped at ``max_depth_error``, over the
+        dimmed grey image, with a colour bar and the frame's median error.
+
+        Returns:
+            ``(H, W, 3)`` uint8 RGB.
+        """
+        height, width = image.shape[:2]
+        gray = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+        background = np.repeat(
+            np.round(gray * 0.35).astype(np.uint8)[..., None], 3, axis=2)
+        error, valid = dilate_sparse(depth_error['error'],
+                                     depth_error['valid'],
+                                     max(1, int(round(width / 800))))
+        picture = error_to_rgb(error, valid, max_depth_error, background)
+        picture = add_error_colorbar(picture, max_depth_error)[0]
+        scale = text_scale(height) * 1.3
+        if depth_error['num_pixels']:
+            text = (f'median |error| {depth_error["median_m"]:.2f} m '
+                    f'({depth_error["num_pixels"]} LiDAR px)')
+        else:
+            text = 'no LiDAR point on a predicted pixel'
+        put_text(picture, text, (8, int(30 * scale) + 4), scale,
+                 (255, 255, 255))
+        return picture
+
+    def render_panel(self,
+                     pictures: Dict[str, np.ndarray],
+                     tile_width: int = 640) -> np.ndarray:
+        """The per-frame panel (:func:`compose_panel`) of the pictures of
+        :meth:`render`.
+
+        Returns:
+            ``(H_p, W_p, 3)`` uint8 RGB.
+        """
+        fusion = pictures.get('fusion')
+        height = pictures['boxes'].shape[0]
+        return compose_panel(
+            pictures['boxes'],
+            pictures['bev'],
+            pictures['depth'],
+            pictures.get('error'),
+            None if fusion is None else fusion[:height],
+            tile_width=tile_width)
