@@ -7,9 +7,14 @@ What makes it converge within the budget (the detector itself is the real
 ``DfMDetector``, the tiny config reduced in :func:`car_only_config`): one
 class (Car), no auxiliary 2D head, no random augmentation, depth bins and
 BEV grid restricted to [2, 18] m (the objects are within 12 m), 48-row
-crops, Adam at 3e-3 then 3e-4 for the last 12 steps. The direction
-classifier's loss stays near ``0.2 * ln 2`` in so few steps and is not
-asserted (the 3D/BEV IoUs do not depend on the heading sign).
+crops, Adam at 3e-3 then 3e-4 for the last 12 steps.
+
+The 3D/BEV IoUs do not depend on the heading sign: the heading is checked
+by KITTI's AOS (the 2D AP with each true positive weighted by ``(1 +
+cos(heading error)) / 2``), which ``KittiMetric`` computes and logs but
+does not return; it is read from the logged report. Catches (verified) a
+heading reversed in the BEV -> camera conversion of the predictions (yaw +
+pi: 3D/BEV AP unchanged, AOS 0).
 
 KittiMetric's AP40 reads precision at 40 recall levels, at score thresholds
 one ground-truth box apart: with n < 40 boxes at most n - 1 levels are
@@ -25,8 +30,11 @@ reach 3D/BEV AP40 = 100 on this tree (seed 3 of the generator; seed 0 of
 the model is used); the untrained model scores 0.
 """
 import copy
+import logging
 import math
+import re
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import pytest
@@ -36,6 +44,7 @@ from mmdet3d.registry import DATASETS, MODELS
 from mmengine import dump, load
 from mmengine.config import Config
 from mmengine.evaluator import Evaluator
+from mmengine.logging import MMLogger
 
 CLASSES = ['Car']
 NUM_SAMPLES = 4
@@ -163,16 +172,42 @@ def kitti_ap40(model, samples: list, make_batch, ann_file: Path,
     # count): restore torch's, or the training after it runs ~2x slower on
     # a busy 2-core machine
     threads = torch.get_num_threads()
+    # KittiMetric returns no AOS; its report, logged through the current
+    # MMLogger, has it (computed whenever predictions carry alpha)
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger = MMLogger.get_current_instance()
+    logger.addHandler(handler)
     try:
         results = evaluator.evaluate(len(repeated))
     finally:
+        logger.removeHandler(handler)
         torch.set_num_threads(threads)
-    return {
+    aps = {
         kind:
         results['Kitti metric/pred_instances_3d/KITTI/'
                 f'Car_{kind}_AP40_moderate_strict']
-        for kind in ('3D', 'BEV')
+        for kind in ('3D', 'BEV', '2D')
     }
+    aps['AOS'] = aos_ap40_moderate([record.getMessage() for record in records])
+    return aps
+
+
+def aos_ap40_moderate(messages: list) -> Optional[float]:
+    """The strict Car AOS AP40 at Moderate in KittiMetric's logged report
+    of ``pred_instances_3d`` (``aos  AP40:easy, moderate, hard`` under
+    ``Car AP40@0.70, 0.70, 0.70:``); None when the report has none (no
+    detection above the score threshold: KITTI computes AOS only when some
+    detection has an alpha)."""
+    report = [
+        m for m in messages if m.startswith('Results of pred_instances_3d:')
+    ]
+    assert len(report) == 1, messages
+    strict = report[0].split('Car AP40@0.70, 0.70, 0.70:')[1]
+    block = strict.split('Car AP40@')[0]
+    match = re.search(r'aos  AP40:([-\d.]+), ([-\d.]+), ([-\d.]+)', block)
+    return None if match is None else float(match.group(2))
 
 
 def test_overfit_scores_high_kitti_ap(tiny_cfg, overfit_root, make_batch,
@@ -236,3 +271,8 @@ def test_overfit_scores_high_kitti_ap(tiny_cfg, overfit_root, make_batch,
     after = kitti_ap40(model, samples, make_batch, eval_file, copies)
     # measured: 100 / 100 for initialisation seeds 0-4
     assert after['3D'] >= 70 and after['BEV'] >= 70, after
+    # the heading: AOS weighs each true positive of the 2D AP by (1 +
+    # cos(heading error)) / 2, so it equals the 2D AP when every heading is
+    # right, half of it for random heading signs and ~0 when all are
+    # reversed (measured: 2D AP and AOS 100)
+    assert after['2D'] >= 70 and after['AOS'] >= 0.9 * after['2D'], after
