@@ -47,6 +47,7 @@ from tqdm import tqdm
 
 from dfm.apis import (DfMInferencer, read_cam2img, read_pose_file,
                       select_cur2prev)
+from dfm.apis.inferencer import check_image_file
 from dfm.datasets.converters.kitti_io import read_label
 
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp')
@@ -115,9 +116,8 @@ def _pair_inputs(args, cam2img) -> List[dict]:
     if not prevs:
         raise ValueError('give the current image and at least one preceding '
                          'image (or one folder of frames)')
-    for path in args.images:
-        if not Path(path).is_file():
-            raise FileNotFoundError(f'image not found: {path}')
+    for i, path in enumerate(args.images):
+        check_image_file(path, 'current' if i == 0 else 'preceding')
     item = dict(img=cur, prev_imgs=prevs, cam2img=cam2img)
     if args.frame_offsets is not None:
         item['frame_offsets'] = args.frame_offsets

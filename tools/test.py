@@ -7,16 +7,18 @@ mmdet3d's ``KittiMetric`` work on CPU as well.
 import argparse
 import os
 import os.path as osp
+import sys
 
 from mmdet3d.utils import replace_ceph_backend
 from mmengine.config import Config, ConfigDict, DictAction
 from mmengine.registry import RUNNERS
 from mmengine.runner import Runner
 
+from dfm.utils.cli_checks import check_checkpoint_file, check_config_file
 from dfm.utils.dist import setup_cpu_distributed
 
 
-def parse_args():
+def parse_args(argv=None):
     parser = argparse.ArgumentParser(
         description='MMDet3D test (and eval) a model')
     parser.add_argument('config', help='test config file path')
@@ -66,7 +68,7 @@ def parse_args():
     # will pass the `--local-rank` parameter to `tools/test.py` instead
     # of `--local_rank`.
     parser.add_argument('--local_rank', '--local-rank', type=int, default=0)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if 'LOCAL_RANK' not in os.environ:
         os.environ['LOCAL_RANK'] = str(args.local_rank)
     return args
@@ -101,8 +103,14 @@ def trigger_visualization_hook(cfg, args):
     return cfg
 
 
-def main():
-    args = parse_args()
+def main(argv=None):
+    args = parse_args(argv)
+    try:
+        check_config_file(args.config)
+        check_checkpoint_file(args.checkpoint)
+    except (FileNotFoundError, ValueError) as err:
+        print(f'test.py: error: {err}', file=sys.stderr)
+        return 2
 
     # load config
     cfg = Config.fromfile(args.config)
@@ -150,7 +158,8 @@ def main():
 
     # start testing
     runner.test()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -8,6 +8,7 @@ import argparse
 import logging
 import os
 import os.path as osp
+import sys
 
 from mmdet3d.utils import replace_ceph_backend
 from mmengine.config import Config, DictAction
@@ -15,10 +16,11 @@ from mmengine.logging import print_log
 from mmengine.registry import RUNNERS
 from mmengine.runner import Runner
 
+from dfm.utils.cli_checks import check_checkpoint_file, check_config_file
 from dfm.utils.dist import setup_cpu_distributed
 
 
-def parse_args():
+def parse_args(argv=None):
     parser = argparse.ArgumentParser(description='Train a 3D detector')
     parser.add_argument('config', help='train config file path')
     parser.add_argument('--work-dir', help='the dir to save logs and models')
@@ -66,14 +68,22 @@ def parse_args():
     # will pass the `--local-rank` parameter to `tools/train.py` instead
     # of `--local_rank`.
     parser.add_argument('--local_rank', '--local-rank', type=int, default=0)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if 'LOCAL_RANK' not in os.environ:
         os.environ['LOCAL_RANK'] = str(args.local_rank)
     return args
 
 
-def main():
-    args = parse_args()
+def main(argv=None):
+    args = parse_args(argv)
+    try:
+        check_config_file(args.config)
+        if args.resume not in (None, 'auto'):
+            check_checkpoint_file(
+                args.resume, '--resume checkpoint', resume=True)
+    except (FileNotFoundError, ValueError) as err:
+        print(f'train.py: error: {err}', file=sys.stderr)
+        return 2
 
     # load config
     cfg = Config.fromfile(args.config)
@@ -148,7 +158,8 @@ def main():
 
     # start training
     runner.train()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -10,6 +10,7 @@ from mmengine.runner import Runner
 from torch.utils.data import Dataset
 
 import dfm  # noqa: F401  (allow-lists mmengine's checkpoint content)
+from dfm.utils.cli_checks import check_checkpoint_file
 
 
 class _LineData(Dataset):
@@ -107,6 +108,8 @@ def test_train_checkpoint_resume_round_trip(tmp_path):
     assert resumed.iter == 3 * 4
     assert resumed.optim_wrapper.get_lr()['lr'][0] == 0.05
     ckpt2 = torch.load(tmp_path / 'epoch_2.pth', weights_only=True)
+    # tools/train.py's --resume check accepts a real mmengine checkpoint
+    check_checkpoint_file(str(tmp_path / 'epoch_2.pth'), resume=True)
     assert torch.allclose(ckpt2['state_dict']['linear.weight'],
                           weights_after_2)
     # The message hub (HistoryBuffer) came back too: the loss history holds

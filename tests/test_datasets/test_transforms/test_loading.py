@@ -207,5 +207,10 @@ def test_load_multi_frame_images_bad_input(frames, tmp_path):
     broken.write_bytes(b'\x89PNG garbage')
     with pytest.raises(ValueError, match='could not be decoded'):
         load(dict(img_path=frames[0], prev_img_paths=[str(broken)]))
+    empty = tmp_path / 'empty.png'
+    empty.write_bytes(b'')
+    with pytest.raises(ValueError) as err:
+        load(dict(img_path=frames[0], prev_img_paths=[str(empty)]))
+    assert f'{empty} is empty (0 bytes); expected a PNG' in str(err.value)
     with pytest.raises(KeyError, match='prev_img_paths'):
         load(dict(img_path=frames[0]))

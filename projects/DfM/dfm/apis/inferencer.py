@@ -52,6 +52,7 @@ import os.path as osp
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Union
 
+import cv2
 import mmcv
 import mmengine
 import numpy as np
@@ -97,14 +98,36 @@ PRINCIPAL_POINT_MARGIN = 0.25
 InputType = Union[str, np.ndarray]
 
 
+def check_image_file(path: Union[str, Path], what: str) -> None:
+    """Fail early, in one line, on an image path that cannot be an image.
+
+    Args:
+        path (str | Path): The image file.
+        what (str): Which image it is, for the message (e.g. ``'current'``).
+
+    Raises:
+        FileNotFoundError: ``path`` is not a file.
+        ValueError: the file is empty (``mmcv.imread`` would raise a
+            ``cv2.error`` deep inside OpenCV instead).
+    """
+    if not osp.isfile(path):
+        raise FileNotFoundError(f'{what} image not found: {path}')
+    if osp.getsize(path) == 0:
+        raise ValueError(f'{what} image {path} is empty (0 bytes); expected '
+                         'a PNG or JPEG file')
+
+
 def _load_image(image: InputType, what: str) -> np.ndarray:
     if isinstance(image, (str, Path)):
         path = str(image)
-        if not osp.isfile(path):
-            raise FileNotFoundError(f'{what} image not found: {path}')
-        array = mmcv.imread(path, flag='color')
+        check_image_file(path, what)
+        try:
+            array = mmcv.imread(path, flag='color')
+        except cv2.error:
+            array = None
         if array is None:
-            raise ValueError(f'{what} image could not be decoded: {path}')
+            raise ValueError(f'{what} image {path} could not be decoded; '
+                             'expected a PNG or JPEG file')
         return array
     if not isinstance(image, np.ndarray) or image.ndim != 3 or \
             image.shape[2] != 3:

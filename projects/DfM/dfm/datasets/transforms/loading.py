@@ -54,6 +54,10 @@ class LoadMultiFrameImages(BaseTransform):
         except FileNotFoundError:
             raise FileNotFoundError(
                 f'{what} image not found: {path}') from None
+        if not img_bytes:
+            # cv2.imdecode raises a bare cv2.error on an empty buffer
+            raise ValueError(f'{what} image {path} is empty (0 bytes); '
+                             'expected a PNG or JPEG file')
         img = mmcv.imfrombytes(
             img_bytes, flag=self.color_type, backend=self.imdecode_backend)
         if img is None:
