@@ -1,3 +1,6 @@
 from .checkpoint import register_checkpoint_safe_globals
+from .logger_hook import DfMLoggerHook, plain_numbers
 
-__all__ = ['register_checkpoint_safe_globals']
+__all__ = [
+    'DfMLoggerHook', 'plain_numbers', 'register_checkpoint_safe_globals'
+]
