@@ -26,3 +26,10 @@ val_dataloader = dict(num_workers=1)
 test_dataloader = val_dataloader
 default_hooks = dict(logger=dict(interval=10))
 log_processor = dict(window_size=10)
+# Seed 0 for the weight initialization, the frame selection and the
+# augmentations (mmengine seeds python, numpy, torch and each dataloader
+# worker from it), so `make quickstart` and the synthetic study (whose
+# configs inherit it) reproduce their figures on one machine. Not
+# deterministic=True: CPU kernels still differ across CPUs and thread
+# counts, so figures are reproduced exactly only on the same machine.
+randomness = dict(seed=0, deterministic=False)

@@ -80,3 +80,15 @@ def test_study_variants():
     assert supervised.model == free.model
     for cfg in (refine, free):
         assert cfg.test_evaluator[-1]['type'] == 'DfMPoseMetric'
+
+
+@pytest.mark.parametrize('name', [
+    'dfm_tiny_1xb2-24e_synthetic', 'dfm_tiny_1xb1-2iter_synthetic-quick',
+    STUDY, f'{STUDY}-refine'
+])
+def test_synthetic_configs_are_seeded(name):
+    """The quickstart, quick and study configs set no seed, so the README's
+    figures could not be reproduced (0.32 vs 0.03 AP); each (the study's
+    deepest variant included) must carry the documented seed 0, not
+    deterministic (CPU kernels differ across machines anyway)."""
+    assert load(name).randomness == dict(seed=0, deterministic=False)
