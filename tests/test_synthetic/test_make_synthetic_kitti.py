@@ -551,3 +551,37 @@ def test_cli_rejects_unusable_out_dir(tmp_path, capsys, edge_tree):
             assert 'not writable' in capsys.readouterr().err
         finally:
             locked.chmod(0o700)
+
+
+def test_interrupted_generation_leaves_no_partial_file(tmp_path, monkeypatch):
+    """An interruption while the val split's first image is being written
+    (after the train split is on disk) must not leave a truncated file
+    under a final name (a later run or the converter would read it as
+    valid), nor a temporary file; what was written is complete."""
+    from dfm.synthetic import writer
+    real_imwrite = cv2.imwrite
+    val_name = '000001'
+
+    def imwrite_then_fail(path, image):
+        if val_name in Path(path).name:
+            ok, png = cv2.imencode('.png', image)
+            Path(path).write_bytes(png.tobytes()[:len(png) // 2])
+            raise KeyboardInterrupt
+        return real_imwrite(path, image)
+
+    monkeypatch.setattr(writer, 'cv2',
+                        type('cv2', (), dict(imwrite=imwrite_then_fail)))
+    argv = [
+        '--out-dir',
+        str(tmp_path), '--num-train', '1', '--num-val', '1', '--image-scale',
+        '0.1', '--workers', '1'
+    ]
+    with pytest.raises(KeyboardInterrupt):
+        TOOL.main(argv)
+    files = [p for p in tmp_path.rglob('*') if p.is_file()]
+    assert not [p for p in files if '.tmp' in p.name]
+    assert not [p for p in files if val_name in p.name]
+    pngs = [p for p in files if p.suffix == '.png']
+    assert {p.name for p in pngs} >= {'000000.png', '000000_01.png'}
+    for path in pngs:
+        assert cv2.imread(str(path)) is not None, path

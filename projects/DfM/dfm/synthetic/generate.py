@@ -32,6 +32,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from ..geometry import rigid_inverse
+from ..utils.atomic_io import atomic_write_text
 from .calib import kitti_calib
 from .labels import KittiObjectLabel, make_labels, sample_lidar
 from .render import FrameRender, pixel_rays, render_frame
@@ -367,7 +368,7 @@ def make_synthetic_kitti(out_dir: str,
         config=asdict(config),
         image_hw=list(kitti_calib(config.image_scale).image_hw),
         samples=results)
-    (root / META_FILE).write_text(json.dumps(meta, indent=1) + '\n')
+    atomic_write_text(root / META_FILE, json.dumps(meta, indent=1) + '\n')
     return GenerationSummary(
         num_samples=total,
         seconds=seconds,

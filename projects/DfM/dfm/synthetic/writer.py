@@ -5,7 +5,9 @@ calibration lines ``NAME: v v ...`` (``%.12e``), 15-field labels with 2
 decimals, float32 ``x y z reflectance`` Velodyne scans, ``pose.txt`` with 12
 ``%.6f`` values (row-major ``3x4`` cam2global) per raw frame, and the devkit
 mapping ``date drive frame`` plus the 1-based comma-separated
-``train_rand.txt`` permutation.
+``train_rand.txt`` permutation. Every file is written atomically (a
+temporary file, then a rename: :mod:`dfm.utils.atomic_io`), so an
+interrupted generation never leaves a truncated file under a final name.
 """
 from pathlib import Path
 from typing import Iterable, List, Sequence, Tuple
@@ -13,6 +15,7 @@ from typing import Iterable, List, Sequence, Tuple
 import cv2
 import numpy as np
 
+from dfm.utils.atomic_io import atomic_write, atomic_write_text
 from .calib import KittiCalib
 from .labels import KittiObjectLabel
 
@@ -29,12 +32,13 @@ def format_calib(calib: KittiCalib) -> str:
 
 
 def write_calib(path: Path, calib: KittiCalib) -> None:
-    Path(path).write_text(format_calib(calib))
+    atomic_write_text(path, format_calib(calib))
 
 
 def write_labels(path: Path, labels: Iterable[KittiObjectLabel]) -> None:
     """A ``label_2`` file (empty when there is no label)."""
-    Path(path).write_text(''.join(label.to_line() + '\n' for label in labels))
+    atomic_write_text(path,
+                      ''.join(label.to_line() + '\n' for label in labels))
 
 
 def write_velodyne(path: Path, points: np.ndarray) -> None:
@@ -43,13 +47,16 @@ def write_velodyne(path: Path, points: np.ndarray) -> None:
     if points.ndim != 2 or points.shape[1] != 4:
         raise ValueError(f'{path}: expected (N, 4) points, got '
                          f'{points.shape}')
-    points.astype(np.float32).tofile(str(path))
+    with atomic_write(path) as tmp:
+        points.astype(np.float32).tofile(str(tmp))
 
 
 def write_image(path: Path, image_rgb: np.ndarray) -> None:
     """An 8-bit RGB PNG."""
-    if not cv2.imwrite(str(path), np.ascontiguousarray(image_rgb[..., ::-1])):
-        raise OSError(f'{path}: could not write the image')
+    with atomic_write(path) as tmp:
+        if not cv2.imwrite(
+                str(tmp), np.ascontiguousarray(image_rgb[..., ::-1])):
+            raise OSError(f'{path}: could not write the image')
 
 
 def format_poses(cam2global: np.ndarray) -> str:
@@ -62,7 +69,7 @@ def format_poses(cam2global: np.ndarray) -> str:
 
 
 def write_poses(path: Path, cam2global: np.ndarray) -> None:
-    Path(path).write_text(format_poses(cam2global))
+    atomic_write_text(path, format_poses(cam2global))
 
 
 def write_image_sets(root: Path, splits: Sequence[Tuple[str,
@@ -71,8 +78,8 @@ def write_image_sets(root: Path, splits: Sequence[Tuple[str,
     image_sets = Path(root) / 'ImageSets'
     image_sets.mkdir(parents=True, exist_ok=True)
     for name, indices in splits:
-        (image_sets / f'{name}.txt').write_text(''.join(f'{i:06d}\n'
-                                                        for i in indices))
+        atomic_write_text(image_sets / f'{name}.txt',
+                          ''.join(f'{i:06d}\n' for i in indices))
 
 
 def write_mapping(root: Path, lines: Sequence[Tuple[str, str, int]],
@@ -84,7 +91,9 @@ def write_mapping(root: Path, lines: Sequence[Tuple[str, str, int]],
                          f'{len(lines)} mapping lines')
     mapping = Path(root) / 'devkit' / 'mapping'
     mapping.mkdir(parents=True, exist_ok=True)
-    (mapping / 'train_mapping.txt').write_text(''.join(
-        f'{date} {drive} {frame:010d}\n' for date, drive, frame in lines))
-    (mapping /
-     'train_rand.txt').write_text(','.join(str(int(r)) for r in rand) + '\n')
+    atomic_write_text(
+        mapping / 'train_mapping.txt',
+        ''.join(f'{date} {drive} {frame:010d}\n'
+                for date, drive, frame in lines))
+    atomic_write_text(mapping / 'train_rand.txt',
+                      ','.join(str(int(r)) for r in rand) + '\n')
