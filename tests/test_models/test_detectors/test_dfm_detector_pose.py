@@ -8,7 +8,8 @@ import pytest
 import torch
 from mmdet3d.registry import MODELS
 
-from dfm.geometry import check_rigid
+from dfm.geometry import check_rigid, rigid_inverse, rotation_angle_deg
+from dfm.models.pose.photometric import photometric_loss
 
 POSE_HEAD = dict(
     type='PoseFreeHead',
@@ -59,16 +60,37 @@ def test_pose_free_predicts_without_any_pose(tiny_cfg, packed_samples,
 
 
 def test_pose_free_losses_and_gradients(tiny_cfg, packed_samples, make_batch):
+    """The detector's ``loss_photometric`` is the photometric loss of the
+    pipeline's own images (uint8 / 255, RGB) warped with the model's
+    predicted depth map and pose (``predict`` on the same batch), computed
+    here with :func:`photometric_loss`; the losses backpropagate to the
+    pose head and the backbone.
+
+    Catches (verified) the preprocessor's normalization undone with the
+    wrong statistics (mean and std swapped) before the photometric loss."""
     model = build(tiny_cfg, 'pose_free').train()
-    batch = make_batch(
-        model, [packed_samples['plain'], packed_samples['flipped']],
-        training=True)
+    samples = [packed_samples['plain'], packed_samples['flipped']]
+    batch = make_batch(model, samples, training=True)
     losses = model(**batch, mode='loss')
     assert {'loss_photometric', 'loss_smooth'} <= set(losses)
     assert 'loss_pose_translation' not in losses
     for name, value in losses.items():
         assert torch.isfinite(scalar(value)), name
-    assert 0 < float(losses['loss_photometric']) < 1
+    with torch.no_grad():  # the same network state (GroupNorm, no dropout)
+        preds = model(**make_batch(model, samples), mode='predict')
+    # BGR uint8 -> RGB in [0, 1] (the preprocessor's bgr_to_rgb)
+    imgs = torch.stack([s['inputs']['img'] for s in samples]).flip(2) / 255.
+    metas = [p.metainfo for p in preds]
+    expected, _ = photometric_loss(
+        imgs[:, 0],
+        imgs[:, 1:],
+        torch.stack([p.pred_depth_map for p in preds]),
+        torch.as_tensor(np.stack([m['cam2img'] for m in metas])),
+        torch.stack([p.pred_cur2prev for p in preds]),
+        img_shape=torch.tensor([m['img_shape'][:2] for m in metas]))
+    # float32 images through normalize / denormalize: ~1e-7 relative
+    torch.testing.assert_close(
+        losses['loss_photometric'], expected.float(), rtol=1e-4, atol=1e-6)
     sum(scalar(v) for v in losses.values()).backward()
     head_grad = model.pose_head.pose_convs[-1].weight.grad
     assert head_grad is not None and head_grad.abs().sum() > 0
@@ -111,23 +133,58 @@ def test_refine_starts_as_the_given_pose(tiny_cfg, packed_samples, make_batch):
             mode='predict')
 
 
+def pose_errors(cur2prev, target) -> tuple:
+    """Translation (m) and rotation (deg) errors of a (4, 4) pose."""
+    pose = np.asarray(cur2prev, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    delta = pose @ rigid_inverse(target)
+    return (float(np.linalg.norm(pose[:3, 3] - target[:3, 3])),
+            float(rotation_angle_deg(delta)))
+
+
 def test_refine_trains_the_correction(tiny_cfg, packed_samples, make_batch):
-    model = build(tiny_cfg, 'refine').train()
-    batch = make_batch(model, [packed_samples['plain']], training=True)
-    optimizer = torch.optim.Adam(model.pose_head.parameters(), lr=1e-3)
-    for _ in range(2):
+    """Refinement of a wrong given pose: the sample's ``cur2prev`` is the
+    exact synthetic motion perturbed (0.15 m, 1 degree), the exact one is
+    its ``cur2prev_exact``; training the pose head (L1 pose loss against
+    ``cur2prev_exact`` plus the photometric loss) moves the refined pose
+    toward the exact one within 3 Adam steps: its translation and rotation
+    errors both fall clearly.
+
+    Catches (verified) the pose target read from the given pose instead of
+    ``cur2prev_exact`` (the refined pose stays at the wrong one)."""
+    model = build(
+        tiny_cfg, 'refine', loss_pose=dict(), loss_photometric=None).train()
+    sample = copy.deepcopy(packed_samples['plain'])
+    exact = np.asarray(sample['data_samples'].cur2prev, dtype=np.float64)
+    angle = np.radians(1.0)
+    turn = np.eye(4)
+    turn[:3, :3] = [[np.cos(angle), 0, np.sin(angle)], [0, 1, 0],
+                    [-np.sin(angle), 0, np.cos(angle)]]
+    turn[:3, 3] = [0.1, -0.05, 0.1]
+    given = turn[None] @ exact
+    sample['data_samples'].set_metainfo(
+        dict(cur2prev=given, cur2prev_exact=exact))
+
+    def refined() -> tuple:
+        with torch.no_grad():
+            out = model.eval()(
+                **make_batch(model, [sample]), mode='predict')[0]
+        model.train()
+        return pose_errors(out.pred_cur2prev[0].numpy(), exact[0])
+
+    start = refined()
+    np.testing.assert_allclose(start, pose_errors(given[0], exact[0]))
+    assert start[0] > 0.14 and start[1] > 0.9
+    batch = make_batch(model, [sample], training=True)
+    optimizer = torch.optim.Adam(model.pose_head.parameters(), lr=1e-2)
+    for _ in range(3):
         losses = model(**batch, mode='loss')
         optimizer.zero_grad()
         sum(scalar(v) for v in losses.values()).backward()
         optimizer.step()
-    # the zero-initialized last layer got a gradient and moved
-    assert model.pose_head.pose_convs[-1].weight.abs().sum() > 0
-    with torch.no_grad():
-        out = model.eval()(
-            **make_batch(model, [packed_samples['plain']]), mode='predict')[0]
-    given = torch.as_tensor(packed_samples['plain']['data_samples'].cur2prev)
-    delta = out.pred_cur2prev[0] @ torch.linalg.inv(given[0])
-    assert 0 < float((delta - torch.eye(4, dtype=delta.dtype)).abs().max())
+    end = refined()
+    # measured: 0.178 m -> 0.149 m, 1.00 -> 0.72 degrees
+    assert end[0] < 0.9 * start[0] and end[1] < 0.85 * start[1], (start, end)
 
 
 def test_static_camera_and_unknown_pose(tiny_cfg, packed_samples, make_batch):
