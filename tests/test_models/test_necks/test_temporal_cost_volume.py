@@ -39,8 +39,18 @@ def _neck(depths=(2.0, 8.0, 4), stride=1):
 
 
 def test_registered_and_depth_buffer_shared_with_depth_bins():
+    """The default candidate depths are the paper's 72 over [2, 59.6] m,
+    both ends included (hand-computed: ``2 + 57.6 i / 71``), and the same
+    centres as the depth head's (``depth_bin_centers``).
+
+    Catches (verified) centres of half-open bins (``2 + 57.6 (i + 0.5) /
+    72``) in ``depth_bin_centers``, which the comparison with
+    ``depth_bin_centers`` alone cannot see."""
     neck = MODELS.build(dict(type='TemporalCostVolume'))
     assert isinstance(neck, TemporalCostVolume)
+    hand = 2.0 + 57.6 * np.arange(72) / 71
+    # float32 centres of values up to 59.6: 4e-6 rounding
+    np.testing.assert_allclose(neck.depths.numpy(), hand, rtol=0, atol=1e-5)
     torch.testing.assert_close(neck.depths, depth_bin_centers(2.0, 59.6, 72))
     assert neck.num_depths == 72 and neck.stride == 4
     assert 'depths' not in neck.state_dict()
