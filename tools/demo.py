@@ -31,11 +31,25 @@ POSE may be left out only for configs whose model does not read it
 
 Outputs (``NAME`` = image file stem): ``OUT/kitti/NAME.txt`` (KITTI result
 lines), ``OUT/preds/NAME.json`` (boxes, scores, 2D boxes, the geometry
-used), ``OUT/vis/NAME_boxes.png`` (3D boxes on the image),
-``NAME_bev.png`` (bird's-eye view, with ``--gt-label`` boxes in green),
-``NAME_depth.png`` (predicted depth) and ``NAME_fusion.png`` (stereo weight
-above the image, the paper's Fig. 5; fused models only). ``--score-thr``
+used; with ``--gt-label`` / ``--lidar`` also each box's matched IoU and
+centre error and the median depth error), ``OUT/vis/NAME_boxes.png`` (3D
+boxes on the image, ``--gt-label`` boxes in green), ``NAME_bev.png``
+(bird's-eye view with the ground truth and the ``--lidar`` points),
+``NAME_depth.png`` (predicted depth, inverse-depth colours with a colour bar
+in metres), ``NAME_error.png`` (with ``--lidar``: ``|depth - LiDAR depth|``
+on the LiDAR pixels), ``NAME_fusion.png`` (stereo weight above the image,
+the paper's Fig. 5; fused models only) and ``NAME_panel.jpg`` (all of them
+in one picture). A folder also gives ``OUT/FOLDER.mp4``, the video of its
+panels (``--fps``); its ``--gt-label`` and ``--lidar`` are folders of
+``STEM.txt`` / ``STEM.bin`` files named by the image stems. ``--score-thr``
 selects the boxes drawn; the text files hold every detection.
+
+With ground truth and LiDAR (a KITTI-format sample; ``--lidar`` needs the
+KITTI calibration file as CALIB, for ``R0_rect @ Tr_velo_to_cam``)::
+
+    python tools/demo.py image_2/000008.png prev_2/000008_03.png \\
+        --cam2img calib/000008.txt --gt-label label_2/000008.txt \\
+        --lidar velodyne/000008.bin --pose ... --config CFG --out-dir OUT
 """
 import argparse
 import sys
@@ -48,7 +62,9 @@ from tqdm import tqdm
 from dfm.apis import (DfMInferencer, read_cam2img, read_pose_file,
                       select_cur2prev)
 from dfm.apis.inferencer import check_image_file
-from dfm.datasets.converters.kitti_io import read_label
+from dfm.datasets.converters.kitti_io import (read_calib, read_label,
+                                              read_velodyne)
+from dfm.visualization import PanelVideoWriter
 
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp')
 
@@ -95,8 +111,24 @@ def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument('--device', default=None, help='e.g. cpu, cuda:0')
     parser.add_argument(
         '--gt-label',
-        help='KITTI label file of the current frame, drawn in the '
-        "bird's-eye view (two-frame mode)")
+        help='KITTI label file of the current frame (a folder of frames: a '
+        'folder of STEM.txt files, frames without one have none): its '
+        'boxes drawn in green, each prediction matched to them')
+    parser.add_argument(
+        '--lidar',
+        help='KITTI velodyne .bin of the current frame (a folder of frames: '
+        "a folder of STEM.bin files): drawn in the bird's-eye view and the "
+        'depth compared with it (CALIB must be the KITTI calibration file)')
+    parser.add_argument(
+        '--fps',
+        type=float,
+        default=10.0,
+        help='frames per second of the video of a folder')
+    parser.add_argument(
+        '--panel-width',
+        type=int,
+        default=640,
+        help='width (pixels) of each image tile of the panels')
     parser.add_argument(
         '--cfg-options',
         nargs='+',
@@ -127,13 +159,25 @@ def _pair_inputs(args, cam2img) -> List[dict]:
                                            args.frame_offsets, args.pose)
     elif args.frame is not None:
         raise ValueError('--frame needs --pose')
-    if args.gt_label is not None:
-        label = read_label(args.gt_label)
+    _add_ground_truth(item, args.gt_label, args.lidar, args.cam2img)
+    return [item]
+
+
+def _add_ground_truth(item: dict, label_file: Optional[Path],
+                      lidar_file: Optional[Path], calib_file: str) -> None:
+    """Add a frame's KITTI label boxes (DontCare left out) and velodyne
+    scan (with ``lidar2cam = R0_rect @ Tr_velo_to_cam`` of the KITTI
+    calibration file) to its input."""
+    if label_file is not None:
+        label = read_label(label_file)
         keep = label['name'] != 'DontCare'
         item['gt_bboxes_3d'] = [[*loc, *dims, rot] for loc, dims, rot in zip(
             label['location'][keep], label['dimensions'][keep],
             label['rotation_y'][keep])]
-    return [item]
+    if lidar_file is not None:
+        calib = read_calib(calib_file)
+        item['lidar_points'] = read_velodyne(lidar_file)
+        item['lidar2cam'] = calib['R0_rect'] @ calib['Tr_velo_to_cam']
 
 
 def _sequence_inputs(args, cam2img) -> List[dict]:
@@ -147,8 +191,13 @@ def _sequence_inputs(args, cam2img) -> List[dict]:
         raise ValueError(f'{folder}: a sequence needs at least 2 images '
                          f'({", ".join(IMAGE_SUFFIXES)}), found '
                          f'{len(frames)}')
-    if args.gt_label is not None:
-        raise ValueError('--gt-label applies to the two-frame mode')
+    for option, value in (('--gt-label', args.gt_label), ('--lidar',
+                                                          args.lidar)):
+        if value is not None and not Path(value).is_dir():
+            raise ValueError(
+                f'{option} {value}: with a folder of frames, give a folder '
+                'of per-frame files named by the image stems (STEM.txt '
+                'labels, STEM.bin scans)')
     offsets = args.frame_offsets or [1]
     poses = None
     first_line = args.frame or 0
@@ -178,6 +227,14 @@ def _sequence_inputs(args, cam2img) -> List[dict]:
                                                    first_line + i,
                                                    item['frame_offsets'],
                                                    args.pose)
+        label = lidar = None
+        if args.gt_label is not None:
+            label = Path(args.gt_label) / f'{frame.stem}.txt'
+        if args.lidar is not None:
+            lidar = Path(args.lidar) / f'{frame.stem}.bin'
+        _add_ground_truth(item, label if label and label.is_file() else None,
+                          lidar if lidar and lidar.is_file() else None,
+                          args.cam2img)
         inputs.append(item)
     return inputs
 
@@ -193,25 +250,46 @@ def run(args: argparse.Namespace) -> int:
     cfg = Config.fromfile(args.config)
     if args.cfg_options is not None:
         cfg.merge_from_dict(args.cfg_options)
-    inferencer = DfMInferencer(cfg, args.checkpoint, device=args.device)
+    inferencer = DfMInferencer(
+        cfg,
+        args.checkpoint,
+        device=args.device,
+        panel_tile_width=args.panel_width)
     if not inferencer.pose_required:
         print('the model of this config does not read the ego-motion; '
               'preceding frames get the identity placeholder')
     iterator = tqdm(inputs, desc='DfM', unit='frame') if sequence else inputs
-    for item in iterator:
-        result = inferencer(
-            item, out_dir=args.out_dir,
-            pred_score_thr=args.score_thr)['predictions'][0]
-        shown = sum(s >= args.score_thr for s in result['scores_3d'])
-        message = (f'{result["name"]}: {len(result["scores_3d"])} '
-                   f'detections ({shown} with score >= {args.score_thr})')
-        if sequence:
-            iterator.write(message)
-        else:
-            print(message)
+    video = None
+    if sequence:
+        video = PanelVideoWriter(
+            Path(args.out_dir) / f'{Path(args.images[0]).resolve().name}.mp4',
+            fps=args.fps)
+    try:
+        for item in iterator:
+            output = inferencer(
+                item,
+                out_dir=args.out_dir,
+                pred_score_thr=args.score_thr,
+                return_vis=sequence,
+                return_panel=sequence)
+            result = output['predictions'][0]
+            if video is not None:
+                video.write(output['visualization'][0]['panel'])
+            shown = sum(s >= args.score_thr for s in result['scores_3d'])
+            message = (f'{result["name"]}: {len(result["scores_3d"])} '
+                       f'detections ({shown} with score >= {args.score_thr})')
+            if sequence:
+                iterator.write(message)
+            else:
+                print(message)
+    finally:
+        if video is not None:
+            video.close()
     out = Path(args.out_dir)
     print(f'results: {out / "kitti"}, {out / "preds"}; pictures: '
           f'{out / "vis"}')
+    if video is not None:
+        print(f'video: {video.path} ({video.num_frames} frames)')
     return 0
 
 

@@ -83,7 +83,7 @@ def test_show_dir_draws_boxes_on_original_images(show_dir_run):
     infos = show_dir_run['infos']['data_list']
     shows = list(show_dir_run['work_dir'].glob('*/show'))
     assert len(shows) == 1
-    pngs = sorted(p.name for p in shows[0].iterdir())
+    pngs = sorted(p.name for p in shows[0].glob('*.png'))
     assert pngs == sorted(
         Path(info['images']['CAM2']['img_path']).name for info in infos)
     # results carry the sample's position in the info file's data_list
@@ -132,3 +132,29 @@ def test_show_dir_draws_boxes_on_original_images(show_dir_run):
         assert mismatch.sum() < 0.01 * boxes_pixels.sum(), name
         assert np.any(crop_frame != reference, axis=2).sum() > \
             0.5 * boxes_pixels.sum(), name
+
+
+def test_show_dir_writes_a_panel_per_sample(show_dir_run):
+    """Beside each picture, ``NAME_panel.jpg``: the boxes with the
+    ground truth (green, from the sample's ``eval_ann_info``), the depth,
+    the error against the LiDAR depth map and the fusion weight."""
+    shows = list(show_dir_run['work_dir'].glob('*/show'))
+    infos = show_dir_run['infos']['data_list']
+    for info in infos:
+        stem = Path(info['images']['CAM2']['img_path']).stem
+        panel = mmcv.imread(
+            str(shows[0] / f'{stem}_panel.jpg'), channel_order='rgb')
+        assert panel is not None, stem
+        tile_h = int(round(640 * 75 / 248))
+        strip_h = int(round(640 / 30))
+        assert panel.shape[0] == 2 * (tile_h + strip_h)
+        tiles = [
+            panel[strip_h:strip_h + tile_h, :640],
+            panel[2 * strip_h + tile_h:, :640]
+        ]
+        green = np.abs(tiles[0].astype(int) - (60, 220, 60)).sum(-1) < 90
+        if len(info['instances']):
+            assert green.sum() > 20, stem
+        # the error tile is coloured (the grey "no LiDAR" tile is not)
+        spread = tiles[1].max(-1).astype(int) - tiles[1].min(-1)
+        assert (spread > 40).sum() > 100, stem

@@ -29,8 +29,12 @@ An input is a dict (or a list of them):
   gives them with ``require_pose=False``;
 - optional ``frame_offsets`` (N ints, metadata), ``name`` (output file
   stem; default: the image file stem, else a running index) and
-  ``gt_bboxes_3d`` (camera boxes, ``CameraInstance3DBoxes`` or ``(M, 7)``,
-  drawn in the bird's-eye view).
+  ``gt_bboxes_3d`` (camera boxes, ``CameraInstance3DBoxes`` or ``(M, 7)``:
+  drawn in green on the image and in the bird's-eye view, each prediction
+  matched to them), ``lidar_points`` (``(P, 3+)`` LiDAR points of the
+  current frame) with ``lidar2cam`` (``(4, 4)`` LiDAR -> camera, e.g. KITTI's
+  ``R0_rect @ Tr_velo_to_cam``): drawn in the bird's-eye view, and the
+  depth-error picture against them.
 
 The test pipeline is the config's test pipeline geometry (its bottom crop,
 padding and fixed resizes, so the model sees what it saw in training) with
@@ -41,7 +45,11 @@ only, e.g. ``dfm_tiny_synthetic.py``) get no crop and a padding to 32.
 Outputs under ``out_dir`` (per input ``NAME``): ``preds/NAME.json``
 (:func:`dfm.apis.outputs.prediction_to_dict`), ``kitti/NAME.txt`` (KITTI
 result lines, :func:`dfm.apis.outputs.kitti_result_lines`) and
-``vis/NAME_{boxes,bev,depth,fusion}.png`` (``DfMLocalVisualizer.render``).
+``vis/NAME_{boxes,bev,depth,error,fusion}.png`` (``DfMLocalVisualizer.render``;
+``error`` with LiDAR) and the per-frame panel of them ``vis/NAME_panel.jpg``
+(``DfMLocalVisualizer.render_panel``). With ground truth or LiDAR the JSON
+also holds the matching and the depth error
+(:func:`dfm.apis.outputs.evaluation_to_dict`).
 The ``.txt`` and ``.json`` hold every detection the model returns (its
 ``test_cfg.score_thr`` and NMS apply); ``pred_score_thr`` only selects the
 boxes drawn.
@@ -72,7 +80,7 @@ from rich.progress import track
 from ..datasets.transforms import PackDfMInputs
 from ..visualization import DfMLocalVisualizer
 from .inputs import as_cam2img, as_cur2prev
-from .outputs import kitti_result_lines, prediction_to_dict
+from .outputs import evaluation_to_dict, kitti_result_lines, prediction_to_dict
 
 #: Test-pipeline transforms kept (the image geometry the model was trained
 #: with); their randomness is checked.
@@ -91,6 +99,10 @@ INFER_META_KEYS = tuple(
     inspect.signature(
         PackDfMInputs.__init__).parameters['meta_keys'].default) + (
             'sample_name', 'ori_cam2img')
+#: Width (pixels) of the image tiles of the per-frame panels, and their
+#: JPEG quality.
+PANEL_TILE_WIDTH = 640
+PANEL_JPEG_QUALITY = 90
 #: How far outside the image the principal point may lie before it is
 #: reported as suspicious (fraction of the image size).
 PRINCIPAL_POINT_MARGIN = 0.25
@@ -336,13 +348,15 @@ class DfMInferencer(BaseInferencer):
             the available device.
         scope (str): Registry scope. Defaults to ``'mmdet3d'``.
         show_progress (bool): A progress bar over the batches.
+        panel_tile_width (int): Width (pixels) of the image tiles of the
+            per-frame panels (their size).
     """
 
     preprocess_kwargs: set = set()
     forward_kwargs: set = set()
     visualize_kwargs: set = {
         'return_vis', 'draw_pred', 'pred_score_thr', 'img_out_dir',
-        'no_save_vis'
+        'no_save_vis', 'return_panel'
     }
     postprocess_kwargs: set = {
         'print_result', 'pred_out_dir', 'return_datasample', 'no_save_pred'
@@ -353,12 +367,14 @@ class DfMInferencer(BaseInferencer):
                  weights: Optional[str] = None,
                  device: Optional[str] = None,
                  scope: str = 'mmdet3d',
-                 show_progress: bool = False) -> None:
+                 show_progress: bool = False,
+                 panel_tile_width: int = PANEL_TILE_WIDTH) -> None:
         if model is None:
             raise ValueError('DfMInferencer needs the config (model=...): '
                              'the test geometry and the class names come '
                              'from it')
         self.num_predicted_frames = 0
+        self.panel_tile_width = int(panel_tile_width)
         init_default_scope(scope)
         super().__init__(
             model=model,
@@ -463,7 +479,7 @@ class DfMInferencer(BaseInferencer):
     def _normalize(self, item: dict, index: int) -> dict:
         known = {
             'img', 'prev_imgs', 'cam2img', 'cur2prev', 'frame_offsets', 'name',
-            'gt_bboxes_3d'
+            'gt_bboxes_3d', 'lidar_points', 'lidar2cam'
         }
         unknown = set(item) - known
         if unknown:
@@ -530,6 +546,7 @@ class DfMInferencer(BaseInferencer):
                                  f' {array.shape}')
             gt = CameraInstance3DBoxes(array)
         return dict(
+            lidar_points_cam=self._lidar_points_cam(item, index),
             img=img,
             prev_imgs=prev_imgs,
             cam2img=cam2img,
@@ -539,6 +556,27 @@ class DfMInferencer(BaseInferencer):
             frame_offsets=offsets,
             sample_name=str(name),
             gt_bboxes_3d=gt)
+
+    @staticmethod
+    def _lidar_points_cam(item: dict, index: int) -> Optional[np.ndarray]:
+        """``(P, 3)`` camera-frame LiDAR points of an input, or None."""
+        points, lidar2cam = item.get('lidar_points'), item.get('lidar2cam')
+        if points is None and lidar2cam is None:
+            return None
+        if points is None or lidar2cam is None:
+            raise ValueError(f'input {index}: lidar_points and lidar2cam go '
+                             'together (the points are drawn in the camera '
+                             'frame)')
+        points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] < 3:
+            raise ValueError(f'input {index}: lidar_points: expected (P, 3+),'
+                             f' got shape {points.shape}')
+        lidar2cam = np.asarray(lidar2cam, dtype=np.float64)
+        if lidar2cam.shape != (4, 4) or not np.isfinite(lidar2cam).all():
+            raise ValueError(f'input {index}: lidar2cam: expected a finite '
+                             f'(4, 4) matrix, got shape {lidar2cam.shape}')
+        xyz = points[np.isfinite(points[:, :3]).all(axis=1), :3]
+        return xyz @ lidar2cam[:3, :3].T + lidar2cam[:3, 3]
 
     @staticmethod
     def _cam2img_list(value, num_frames: int, index: int) -> List[np.ndarray]:
@@ -572,6 +610,7 @@ class DfMInferencer(BaseInferencer):
             out_dir: where to write ``preds/``, ``kitti/`` and ``vis/``;
                 empty: nothing is written.
             **kwargs: ``pred_score_thr`` (boxes drawn), ``return_vis``,
+                ``return_panel`` (the panel among the pictures returned),
                 ``draw_pred``, ``no_save_vis``, ``no_save_pred``,
                 ``print_result``.
 
@@ -592,18 +631,37 @@ class DfMInferencer(BaseInferencer):
             data = self.collate_fn([
                 self.pipeline({
                     k: v
-                    for k, v in item.items() if k != 'gt_bboxes_3d'
+                    for k, v in item.items()
+                    if k not in ('gt_bboxes_3d', 'lidar_points_cam')
                 }) for item in chunk
             ])
             preds = self.forward(data)
             visualization = self.visualize(chunk, preds, **visualize_kwargs)
-            out = self.postprocess(preds, visualization, return_datasamples,
-                                   **postprocess_kwargs)
+            evaluations = [
+                self._evaluate(item, pred) for item, pred in zip(chunk, preds)
+            ]
+            out = self.postprocess(
+                preds,
+                visualization,
+                return_datasamples,
+                evaluations=evaluations,
+                **postprocess_kwargs)
             results['predictions'].extend(out['predictions'])
             if out['visualization'] is not None:
                 results['visualization'].extend(out['visualization'])
         self.num_predicted_frames += len(ori_inputs)
         return results
+
+    def _evaluate(self, item: dict, pred) -> Optional[dict]:
+        """The JSON fields of ``DfMLocalVisualizer.evaluate`` (all
+        predictions) for an input with ground truth or LiDAR, else None."""
+        gt, points = item.get('gt_bboxes_3d'), item.get('lidar_points_cam')
+        if gt is None and points is None:
+            return None
+        stats = self.visualizer.evaluate(
+            pred, np.asarray(pred.metainfo['ori_cam2img'][0]),
+            tuple(pred.metainfo['ori_shape'][:2]), gt, points)
+        return evaluation_to_dict(stats, None if gt is None else len(gt))
 
     def visualize(self,
                   inputs: List[dict],
@@ -612,14 +670,17 @@ class DfMInferencer(BaseInferencer):
                   draw_pred: bool = True,
                   pred_score_thr: float = 0.3,
                   img_out_dir: str = '',
-                  no_save_vis: bool = False) -> Optional[List[Dict]]:
+                  no_save_vis: bool = False,
+                  return_panel: bool = False) -> Optional[List[Dict]]:
         """Draw the pictures of each prediction (see
         ``DfMLocalVisualizer.render``) and save them to
-        ``img_out_dir/vis/NAME_KIND.png``.
+        ``img_out_dir/vis/NAME_KIND.png``, and their panel
+        (``DfMLocalVisualizer.render_panel``) to
+        ``img_out_dir/vis/NAME_panel.jpg``.
 
         Returns:
-            One dict of RGB pictures per input when ``return_vis``, else
-            None.
+            One dict of RGB pictures per input (with the ``panel`` when
+            ``return_panel``) when ``return_vis``, else None.
         """
         if no_save_vis:
             img_out_dir = ''
@@ -637,25 +698,41 @@ class DfMInferencer(BaseInferencer):
                 self.model.depth_head.depth_range,
                 pred_score_thr=pred_score_thr,
                 gt_bboxes_3d=item.get('gt_bboxes_3d'),
-                fusion_stride=self.model.depth_head.feat_stride)
+                fusion_stride=self.model.depth_head.feat_stride,
+                lidar_points_cam=item.get('lidar_points_cam'))
+            panel = self.visualizer.render_panel(pictures,
+                                                 self.panel_tile_width)
             if img_out_dir:
                 for kind, picture in pictures.items():
                     mmcv.imwrite(
                         picture[..., ::-1],
                         osp.join(img_out_dir, 'vis',
                                  f'{item["sample_name"]}_{kind}.png'))
+                mmcv.imwrite(
+                    panel[..., ::-1],
+                    osp.join(img_out_dir, 'vis',
+                             f'{item["sample_name"]}_panel.jpg'),
+                    params=[cv2.IMWRITE_JPEG_QUALITY, PANEL_JPEG_QUALITY])
+            if return_panel:
+                pictures['panel'] = panel
             drawn.append(pictures)
         return drawn if return_vis else None
 
-    def postprocess(self,
-                    preds: list,
-                    visualization: Optional[List[Dict]] = None,
-                    return_datasample: bool = False,
-                    print_result: bool = False,
-                    no_save_pred: bool = False,
-                    pred_out_dir: str = '') -> dict:
+    def postprocess(
+            self,
+            preds: list,
+            visualization: Optional[List[Dict]] = None,
+            return_datasample: bool = False,
+            print_result: bool = False,
+            no_save_pred: bool = False,
+            pred_out_dir: str = '',
+            evaluations: Optional[List[Optional[dict]]] = None) -> dict:
         """Convert the predictions to dicts and write ``preds/NAME.json``
         and ``kitti/NAME.txt`` under ``pred_out_dir``.
+
+        ``evaluations`` (one per prediction, or None) are added to the
+        dicts as ``evaluation`` (:func:`dfm.apis.outputs.evaluation_to_dict`;
+        None without ground truth and LiDAR).
 
         Returns:
             dict: ``predictions`` and ``visualization``.
@@ -663,7 +740,9 @@ class DfMInferencer(BaseInferencer):
         if no_save_pred:
             pred_out_dir = ''
         predictions = []
-        for pred in preds:
+        if evaluations is None:
+            evaluations = [None] * len(preds)
+        for pred, evaluation in zip(preds, evaluations):
             name = pred.metainfo['sample_name']
             hw = tuple(pred.metainfo['ori_shape'][:2])
             cam2img = np.asarray(pred.metainfo['ori_cam2img'][0])
@@ -674,6 +753,7 @@ class DfMInferencer(BaseInferencer):
                 hw,
                 fusion_stride=self.model.depth_head.feat_stride)
             result['name'] = name
+            result['evaluation'] = evaluation
             if pred_out_dir:
                 mmengine.dump(result,
                               osp.join(pred_out_dir, 'preds', f'{name}.json'))

@@ -5,7 +5,7 @@ Boxes are ``CameraInstance3DBoxes`` in the camera frame of the input image
 (``projects/DfM/docs/conventions.md``): ``(x, y, z)`` the bottom centre,
 ``(l, h, w)`` the size and ``yaw`` KITTI's ``rotation_y``.
 """
-from typing import Dict, List, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -159,3 +159,42 @@ def prediction_to_dict(data_sample,
         pred_cur2prev=data_sample.pred_cur2prev.cpu().double().numpy().tolist(
         ) if 'pred_cur2prev' in data_sample else None,
         mean_fusion_weight=weight)
+
+
+def evaluation_to_dict(stats: Dict, num_gt: Optional[int]) -> Dict:
+    """JSON-serializable form of ``DfMLocalVisualizer.evaluate`` (all
+    predictions, in the order of ``bboxes_3d``).
+
+    Args:
+        stats: its output (``matches``, ``depth_error``).
+        num_gt: number of ground-truth boxes (None: none given).
+
+    Returns:
+        dict: ``num_gt``; ``gt_matches`` (with ground truth: one dict per
+        prediction, ``gt_index`` (-1: unmatched), ``iou_3d``,
+        ``centre_error_m`` (null when unmatched); else null);
+        ``depth_abs_error_median_m`` and ``depth_error_lidar_pixels`` (with
+        LiDAR: the median ``|depth - LiDAR depth|`` over the LiDAR pixels of
+        the original image with a prediction, null when there are none;
+        else null).
+    """
+    matches, depth_error = stats.get('matches'), stats.get('depth_error')
+    gt_matches = None
+    if matches is not None:
+        gt_matches = [
+            dict(
+                gt_index=int(index),
+                iou_3d=float(iou),
+                centre_error_m=None if index < 0 else float(error)) for index,
+            iou, error in zip(matches['gt_index'], matches['iou_3d'],
+                              matches['centre_error_m'])
+        ]
+    median = pixels = None
+    if depth_error is not None:
+        pixels = int(depth_error['num_pixels'])
+        median = float(depth_error['median_m']) if pixels else None
+    return dict(
+        num_gt=num_gt,
+        gt_matches=gt_matches,
+        depth_abs_error_median_m=median,
+        depth_error_lidar_pixels=pixels)

@@ -359,7 +359,7 @@ def put_text(rgb: np.ndarray, text: str, org: Tuple[int, int], scale: float,
 
 def text_scale(picture_height: int) -> float:
     """cv2 font scale for labels of a ``picture_height``-row picture."""
-    return float(np.clip(picture_height / 800.0, 0.3, 1.0))
+    return float(np.clip(picture_height / 500.0, 0.2, 1.2))
 
 
 def add_colorbar(rgb: np.ndarray,
@@ -396,7 +396,9 @@ def add_colorbar(rgb: np.ndarray,
     if num_rows > height or box_w > width:
         raise ValueError(f'colour bar ({num_rows} rows, {box_w} px wide) '
                          f'does not fit a {height}x{width} picture')
-    top = max(y0 - (2 * label_h + 2 * margin if title else label_h), 0)
+    # the title's baseline sits above the top tick label
+    title_y = y0 - label_h // 2 - 2 * margin
+    top = max(title_y - label_h - margin if title else y0 - label_h, 0)
     bottom = min(y0 + num_rows + label_h, height)
     rgb[top:bottom, width - box_w:] = COLORBAR_BACKING_RGB
     rgb[y0:y0 + num_rows, x0:x0 + bar_w] = bar_colors[:, None]
@@ -408,7 +410,7 @@ def add_colorbar(rgb: np.ndarray,
         put_text(rgb, text, (x0 - 2 * margin - text_w, y + label_h // 2),
                  scale, (255, 255, 255))
     if title:
-        put_text(rgb, title, (width - box_w + margin, y0 - margin), scale,
+        put_text(rgb, title, (width - box_w + margin, title_y), scale,
                  (255, 255, 255))
     return rgb, (x0, y0)
 

@@ -707,7 +707,7 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
         self.draw_camera_boxes_3d(boxes, cam2img, labels, scores, class_names,
                                   tags)
         if gt is not None:
-            font_size = int(np.clip(ori_hw[0] // 30, 7, 12))
+            font_size = int(np.clip(ori_hw[0] // 30, 5, 12))
             self.draw_texts(['prediction (class colours)', 'ground truth'],
                             np.array([[6.0, 6.0], [6.0,
                                                    6.0 + 1.8 * font_size]]),
@@ -760,14 +760,17 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
                                      max(1, int(round(width / 800))))
         picture = error_to_rgb(error, valid, max_depth_error, background)
         picture = add_error_colorbar(picture, max_depth_error)[0]
-        scale = text_scale(height) * 1.3
+        scale = text_scale(height) * 1.2
         if depth_error['num_pixels']:
-            text = (f'median |error| {depth_error["median_m"]:.2f} m '
+            text = (f'median {depth_error["median_m"]:.2f} m '
                     f'({depth_error["num_pixels"]} LiDAR px)')
         else:
             text = 'no LiDAR point on a predicted pixel'
-        put_text(picture, text, (8, int(30 * scale) + 4), scale,
-                 (255, 255, 255))
+        (text_w, text_h), baseline = cv2.getTextSize(text,
+                                                     cv2.FONT_HERSHEY_SIMPLEX,
+                                                     scale, 1)
+        picture[:text_h + baseline + 12, :text_w + 16] = (24, 24, 24)
+        put_text(picture, text, (8, text_h + 6), scale, (255, 255, 255))
         return picture
 
     def render_panel(self,

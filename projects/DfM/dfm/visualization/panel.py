@@ -6,7 +6,7 @@ side::
     +----------------------+----------------------+-----------------+
     | 3D boxes on the image| depth (inverse)      |                 |
     +----------------------+----------------------+  bird's-eye     |
-    | |depth - LiDAR|      | stereo weight        |  view           |
+    | depth error (LiDAR)  | stereo weight        |  view           |
     +----------------------+----------------------+-----------------+
 
 each under a title strip; a missing picture (no LiDAR, a model without a
@@ -87,7 +87,8 @@ def compose_panel(boxes: np.ndarray,
         raise ValueError(f'tile_width must be >= 64, got {tile_width}')
     if titles is None:
         titles = ('3D boxes', 'depth (inverse depth colours)',
-                  '|depth - LiDAR depth|', 'stereo weight (white: multi-view,'
+                  'absolute depth error vs LiDAR',
+                  'stereo weight (white: multi-view,'
                   ' black: mono)', "bird's-eye view")
     if len(titles) != 5:
         raise ValueError(f'titles: expected 5, got {len(titles)}')

@@ -1,0 +1,146 @@
+"""tools/demo.py's pictures (tiny config, random weights): a folder of
+frames gives one panel per frame and a video with one frame per input; the
+real shared KITTI pair with its labels and LiDAR gives the depth-error
+picture and the matching in the JSON."""
+import importlib.util
+import json
+import pickle
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+TINY_CONFIG = REPO / 'configs' / 'dfm' / 'dfm_tiny_synthetic.py'
+POSE_TXT = 'raw/2011_09_26_drive_0064_sync/pose.txt'
+#: random heads score ~0.01: keep a few boxes, so there is something to draw
+SOME_BOXES = [
+    '--score-thr', '0', '--cfg-options', 'model.test_cfg.score_thr=0',
+    'model.test_cfg.max_num=4'
+]
+#: KITTI P2 at 1/5 scale, for 75x248 frames
+SMALL_P2 = [[144.30754, 0.0, 121.81186, 8.971456],
+            [0.0, 144.30754, 34.4708, 0.04327582],
+            [0.0, 0.0, 1.0, 0.002745884]]
+
+
+@pytest.fixture(scope='module')
+def demo_main():
+    spec = importlib.util.spec_from_file_location('dfm_tools_demo_seq',
+                                                  REPO / 'tools' / 'demo.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
+
+
+def _count_frames(path: Path) -> int:
+    capture = cv2.VideoCapture(str(path))
+    count = 0
+    while capture.read()[0]:
+        count += 1
+    capture.release()
+    return count
+
+
+def test_sequence_gives_a_panel_per_frame_and_a_video(demo_main, tmp_path,
+                                                      capsys):
+    frames = tmp_path / 'drive_frames'
+    frames.mkdir()
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur(
+        rng.random((75, 256, 3)).astype(np.float32), (0, 0), 2.0)
+    texture = np.round(texture / texture.max() * 255).astype(np.uint8)
+    num_frames = 3
+    for i in range(num_frames):
+        cv2.imwrite(
+            str(frames / f'{i:06d}.png'), texture[:, 2 * i:2 * i + 248])
+    calib = tmp_path / 'calib.json'
+    calib.write_text(json.dumps(dict(P2=SMALL_P2)))
+    poses = tmp_path / 'pose.txt'
+    poses.write_text('\n'.join(f'1 0 0 0 0 1 0 0 0 0 1 {float(z)}'
+                               for z in range(num_frames)))
+    out = tmp_path / 'out'
+    assert demo_main([
+        str(frames), '--cam2img',
+        str(calib), '--pose',
+        str(poses), '--config',
+        str(TINY_CONFIG), '--out-dir',
+        str(out), '--fps', '5', '--panel-width', '256'
+    ] + SOME_BOXES) == 0
+    captured = capsys.readouterr()
+    video = out / 'drive_frames.mp4'
+    assert f'video: {video} ({num_frames} frames)' in captured.out
+    assert 'DfM' in captured.err  # the progress bar
+    assert _count_frames(video) == num_frames
+    panels = sorted((out / 'vis').glob('*_panel.jpg'))
+    assert [p.name for p in panels
+            ] == [f'{i:06d}_panel.jpg' for i in range(num_frames)]
+    capture = cv2.VideoCapture(str(video))
+    size = (int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+            int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)))
+    capture.release()
+    assert cv2.imread(str(panels[0])).shape[:2] == size
+    # two 256-wide image tiles and the bird's-eye view
+    assert size[1] > 2 * 256
+    assert len(list((out / 'preds').glob('*.json'))) == num_frames
+
+
+@pytest.fixture(scope='module')
+def kitti_files(shared_sample_dir, tmp_path_factory) -> dict:
+    """KITTI calibration and label files of the shared sample 000008,
+    written from its info file."""
+    with open(shared_sample_dir / 'kitti_000008_infos.pkl', 'rb') as f:
+        info = pickle.load(f)[0]
+    root = tmp_path_factory.mktemp('kitti_000008_seq')
+    calib = info['calib']
+    lines = []
+    for key in ('P0', 'P1', 'P2', 'P3', 'R0_rect', 'Tr_velo_to_cam',
+                'Tr_imu_to_velo'):
+        mat = calib[key][:3, :3] if key == 'R0_rect' else calib[key][:3]
+        lines.append(f'{key}: ' + ' '.join(f'{v:.12e}' for v in mat.ravel()))
+    (root / 'calib.txt').write_text('\n'.join(lines) + '\n')
+    annos = info['annos']
+    rows = []
+    for i, name in enumerate(annos['name']):
+        length, height, width = annos['dimensions'][i]
+        values = [
+            annos['truncated'][i], annos['occluded'][i], annos['alpha'][i],
+            *annos['bbox'][i], height, width, length, *annos['location'][i],
+            annos['rotation_y'][i]
+        ]
+        rows.append(name + ' ' + ' '.join(f'{v:.4f}' for v in values))
+    (root / 'label.txt').write_text('\n'.join(rows) + '\n')
+    return dict(
+        calib=root / 'calib.txt',
+        label=root / 'label.txt',
+        num_gt=int(sum(n != 'DontCare' for n in annos['name'])))
+
+
+def test_real_pair_with_labels_and_lidar(demo_main, shared_sample_dir,
+                                         kitti_files, tmp_path):
+    out = tmp_path / 'out'
+    assert demo_main([
+        str(shared_sample_dir / '000008.png'),
+        str(shared_sample_dir / '000008_03.png'), '--cam2img',
+        str(kitti_files['calib']), '--pose',
+        str(shared_sample_dir /
+            POSE_TXT), '--frame', '20', '--frame-offsets', '3', '--gt-label',
+        str(kitti_files['label']), '--lidar',
+        str(shared_sample_dir / 'kitti_000008.bin'), '--config',
+        str(TINY_CONFIG), '--out-dir',
+        str(out), '--device', 'cpu'
+    ] + SOME_BOXES) == 0
+    evaluation = json.loads(
+        (out / 'preds' / '000008.json').read_text())['evaluation']
+    assert evaluation['num_gt'] == kitti_files['num_gt'] > 0
+    assert len(evaluation['gt_matches']) == 4
+    # ~19k of the scan's points project into the image
+    assert evaluation['depth_error_lidar_pixels'] > 10000
+    assert 0 < evaluation['depth_abs_error_median_m'] < 60
+    error = cv2.imread(str(out / 'vis' / '000008_error.png'))
+    assert error.shape == (375, 1242, 3)
+    panel = cv2.imread(str(out / 'vis' / '000008_panel.jpg'))
+    assert panel is not None and panel.shape[1] > 2 * 640
+    with pytest.raises(SystemExit):
+        demo_main(['--lidar'])  # argparse: the option needs a file
