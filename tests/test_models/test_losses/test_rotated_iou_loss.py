@@ -276,20 +276,44 @@ def test_bad_inputs():
         rotated_iou_2d(np.zeros((1, 5)), box[:1])
 
 
-def test_dispatch_on_cpu_is_the_torch_implementation():
+def test_dispatch_on_cpu_is_differentiable_and_exact():
+    """On CPU ``diff_rotated_iou_2d`` / ``_3d`` (what the IoU loss calls)
+    give the exact IoU (float64, against shapely's polygons, times the
+    height overlap in 3D) and a gradient for both boxes.
+
+    Catches (verified) a CPU dispatch to mmcv's ``box_iou_rotated`` (float32
+    values, no gradient) and a dispatch that detaches the boxes (no
+    gradient reaches the predicted boxes). The comparison of the function
+    with :func:`rotated_iou_2d` that this test replaces could see neither
+    a wrong value nor a missing gradient common to both."""
     gen = torch.Generator().manual_seed(6)
-    b1, b2 = random_boxes(50, gen), random_boxes(50, gen)
-    torch.testing.assert_close(
-        diff_rotated_iou_2d(b1, b2), rotated_iou_2d(b1, b2), atol=0, rtol=0)
-    b3_1 = torch.cat([b1[:, :2], b1[:, :1], b1[:, 2:4], b1[:, 2:3], b1[:, 4:]],
+    b1 = random_boxes(50, gen, spread=2.).double().requires_grad_(True)
+    b2 = random_boxes(50, gen, spread=2.).double().requires_grad_(True)
+    iou = diff_rotated_iou_2d(b1, b2)
+    expected = torch.tensor(
+        [shapely_iou(p, q) for p, q in zip(b1.detach(), b2.detach())],
+        dtype=torch.float64)
+    assert ((expected > 0) & (expected < 1)).sum() > 10
+    torch.testing.assert_close(iou.detach(), expected, atol=1e-10, rtol=0)
+    grad1, grad2 = torch.autograd.grad(iou.sum(), (b1, b2))
+    assert grad1.abs().sum() > 0 and grad2.abs().sum() > 0
+
+    z = torch.rand(50, 4, generator=gen, dtype=torch.float64) + 0.5
+    b3_1 = torch.cat([b1[:, :2], z[:, :1], b1[:, 2:4], z[:, 1:2], b1[:, 4:]],
                      1)
-    b3_2 = torch.cat([b2[:, :2], b2[:, :1], b2[:, 2:4], b2[:, 2:3], b2[:, 4:]],
+    b3_2 = torch.cat([b2[:, :2], z[:, 2:3], b2[:, 2:4], z[:, 3:], b2[:, 4:]],
                      1)
+    iou_3d = diff_rotated_iou_3d(b3_1, b3_2)
+    area1, area2 = b1[:, 2] * b1[:, 3], b2[:, 2] * b2[:, 3]
+    inter_bev = expected * (area1 + area2).detach() / (1 + expected)
+    top = torch.minimum(z[:, 0] + z[:, 1] / 2, z[:, 2] + z[:, 3] / 2)
+    bottom = torch.maximum(z[:, 0] - z[:, 1] / 2, z[:, 2] - z[:, 3] / 2)
+    inter = inter_bev * (top - bottom).clamp(min=0)
+    volumes = area1.detach() * z[:, 1] + area2.detach() * z[:, 3]
     torch.testing.assert_close(
-        diff_rotated_iou_3d(b3_1, b3_2),
-        rotated_iou_3d(b3_1, b3_2),
-        atol=0,
-        rtol=0)
+        iou_3d.detach(), inter / (volumes - inter), atol=1e-10, rtol=0)
+    grad1, grad2 = torch.autograd.grad(iou_3d.sum(), (b1, b2))
+    assert grad1.abs().sum() > 0 and grad2.abs().sum() > 0
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason='needs CUDA')
