@@ -127,3 +127,41 @@ def test_voxel_to_bev_and_hourglass_shapes_and_gradients():
         hourglass(bev[..., :18])
     with pytest.raises(ValueError, match='divisible'):
         VoxelToBEV(6, 8, num_height=5, height_stride=2)
+
+
+def test_voxel_to_bev_values_hand_computed():
+    """``VoxelToBEV`` with identity 3x3x3 kernels (centre tap 1 from each
+    channel to itself) in eval mode: the output channel ``c * nz' + k`` is
+    the input channel ``c`` at height ``2 k`` (the stride-2 height
+    convolution reads its centre tap there), divided twice by BN's
+    ``sqrt(1 + eps)`` (running mean 0, variance 1), for positive inputs
+    (ReLU).
+
+    Catches (verified) height merged height-major (``k * C' + c``) instead
+    of channel-major, and a height downsampling without height padding
+    (it reads the odd planes, and fewer of them)."""
+    channels, num_height = 3, 4
+    to_bev = VoxelToBEV(channels, channels, num_height=num_height).double()
+    with torch.no_grad():
+        for conv in (to_bev.conv.conv, to_bev.down.conv):
+            conv.weight.zero_()
+            for c in range(channels):
+                conv.weight[c, c, 1, 1, 1] = 1
+    to_bev.eval()
+    nz, ny, nx = num_height, 5, 6
+    c, z, y, x = torch.meshgrid(
+        *(torch.arange(n, dtype=torch.float64)
+          for n in (channels, nz, ny, nx)),
+        indexing='ij')
+    voxels = (1 + 100 * c + 10 * z + y + 0.1 * x)[None]  # all > 0
+    with torch.no_grad():
+        bev = to_bev(voxels)
+    assert bev.shape == (1, channels * nz // 2, ny, nx)
+    scale = 1 + to_bev.conv.norm.eps
+    for ch in range(channels):
+        for k in range(nz // 2):
+            torch.testing.assert_close(
+                bev[0, ch * (nz // 2) + k],
+                voxels[0, ch, 2 * k] / scale,
+                atol=1e-12,
+                rtol=1e-12)
