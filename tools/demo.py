@@ -56,6 +56,7 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
+import torch
 from mmengine.config import Config, DictAction
 from tqdm import tqdm
 
@@ -124,6 +125,11 @@ def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
         type=float,
         default=10.0,
         help='frames per second of the video of a folder')
+    parser.add_argument(
+        '--seed',
+        type=int,
+        help='seed of the random initialization (runs without --checkpoint'
+        ' then give the same pictures)')
     parser.add_argument(
         '--panel-width',
         type=int,
@@ -250,6 +256,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = Config.fromfile(args.config)
     if args.cfg_options is not None:
         cfg.merge_from_dict(args.cfg_options)
+    if args.seed is not None:
+        torch.manual_seed(args.seed)
     inferencer = DfMInferencer(
         cfg,
         args.checkpoint,
