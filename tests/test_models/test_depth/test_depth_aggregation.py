@@ -40,6 +40,56 @@ def test_blocks_keep_shape():
     assert Hourglass3D(8)(even).shape == even.shape
 
 
+def _identity_taps(conv: torch.nn.Module) -> None:
+    """Centre tap 1 from channel c to channel c (c < min(in, out)), all
+    other weights and the bias 0."""
+    with torch.no_grad():
+        conv.weight.zero_()
+        for c in range(min(conv.weight.shape[:2])):
+            conv.weight[c, c, 1, 1, 1] = 1
+        if conv.bias is not None:
+            conv.bias.zero_()
+
+
+def test_blocks_hand_computed():
+    """Values of the blocks on hand-computed cases.
+
+    ``ResBlock3D`` with its second convolution zeroed and the norm's bias
+    ``b``: ``relu(x + b)`` (the identity skip, then the activation).
+    ``Hourglass3D`` without norm and activation and with identity centre
+    taps: a stride-2 convolution keeps the even positions, a stride-2
+    transposed one puts its input back on them (zeros elsewhere), so the
+    output is ``x`` at the positions even along D, h and w, twice ``x``
+    where they are multiples of 4 (the inner skip adds the same value
+    again), 0 elsewhere.
+
+    Catches (verified) the activation applied before the skip sum in
+    ``ResBlock3D`` and the hourglass' inner skip connection left out."""
+    gen = torch.Generator().manual_seed(3)
+    x = torch.randn(2, 8, D, H, W, generator=gen, dtype=torch.float64)
+    block = ResBlock3D(8).double()
+    with torch.no_grad():
+        block.conv2.conv.weight.zero_()
+        block.conv2.norm.bias.fill_(0.25)
+        # a clone: the activation is an in-place ReLU
+        torch.testing.assert_close(
+            block(x.clone()), torch.relu(x + 0.25), atol=1e-12, rtol=0)
+
+    hourglass = Hourglass3D(4, norm_cfg=None, act_cfg=None).double()
+    for module in hourglass.modules():
+        if isinstance(module, (torch.nn.Conv3d, torch.nn.ConvTranspose3d)):
+            _identity_taps(module)
+    x = torch.randn(1, 4, D, H, W, generator=gen, dtype=torch.float64)
+    with torch.no_grad():
+        out = hourglass(x.clone())
+    grids = torch.meshgrid(
+        *(torch.arange(n) for n in (D, H, W)), indexing='ij')
+    even = (grids[0] % 2 == 0) & (grids[1] % 2 == 0) & (grids[2] % 2 == 0)
+    fourth = (grids[0] % 4 == 0) & (grids[1] % 4 == 0) & (grids[2] % 4 == 0)
+    factor = even.double() + fourth.double()
+    torch.testing.assert_close(out, x * factor, atol=1e-12, rtol=0)
+
+
 def test_stem_split_forms_equal_concatenated_volume():
     torch.manual_seed(0)
     cur, warped, stereo = _volumes()
