@@ -1,5 +1,8 @@
-"""The DfM visualizer: 3D boxes on the image, a bird's-eye view, the depth
-map and the fusion weight map (the paper's Fig. 5).
+"""The DfM visualizer: 3D boxes on the image (with the ground truth and
+each prediction's matched IoU / centre error), a bird's-eye view (with the
+ground truth and the LiDAR points), the depth map (inverse-depth colours
+and a colour bar in metres), its error against the LiDAR depth, the fusion
+weight map (the paper's Fig. 5) and the per-frame panel of them all.
 
 It is mmdet3d's ``Det3DLocalVisualizer`` (its matplotlib canvas and drawing
 primitives, its vis backends) with box drawing that follows the pixel
@@ -410,7 +413,8 @@ class DfMLocalVisualizer(Det3DLocalVisualizer):
                 if shown.any():
                     self.draw_texts(
                         [t for t, ok in zip(tags, shown) if ok],
-                        centres[shown] + [8.0, 0.5],
+                        np.minimum(centres[shown] + [8.0, 0.5],
+                                   [width - 1.0, height - 1.0]),
                         colors=[c for c, ok in zip(colors, shown) if ok],
                         font_sizes=9,
                         vertical_alignments='center')
