@@ -174,7 +174,13 @@ def test_frames_list_and_bad_inputs(visualizer, image, tmp_path):
 
 
 def test_single_frame_samples_use_mmdet3d(visualizer, image, tmp_path):
-    """A sample with one 4x4 cam2img is drawn by Det3DLocalVisualizer."""
+    """A sample with one 4x4 cam2img is drawn by Det3DLocalVisualizer:
+    its box edges at the corners projected by hand with that cam2img, and
+    nothing outside them.
+
+    Catches (verified) the sample's projection altered on the way to
+    mmdet3d (a mirrored camera, ``cam2img @ diag(-1, 1, 1, 1)``), which the
+    previous check (some pixel changed) let through."""
     sample = Det3DDataSample()
     sample.set_metainfo(dict(cam2img=P2, img_path='000000.png'))
     sample.pred_instances_3d = InstanceData(
@@ -184,7 +190,20 @@ def test_single_frame_samples_use_mmdet3d(visualizer, image, tmp_path):
     picture = drawn(
         visualizer, image, sample, tmp_path, 'mmdet3d', pred_score_thr=0.5)
     assert picture.shape == (*ORI_HW, 3)
-    assert np.any(picture != image)
+    # hand-computed: the car's corners projected with P2; mmdet3d draws its
+    # edges there and nothing else
+    corners = points_cam2img(
+        CameraInstance3DBoxes(torch.tensor(BOXES[:1])).corners.double(),
+        torch.from_numpy(P2)).numpy()[0]
+    changed = np.any(picture != image, axis=2)
+    for u, v in corners:
+        u, v = int(round(u)), int(round(v))
+        assert changed[v - 2:v + 3, u - 2:u + 3].any(), (u, v)
+    rows, cols = np.nonzero(changed)
+    margin = 4  # line width and antialiasing
+    lo, hi = corners.min(0) - margin, corners.max(0) + margin
+    assert lo[0] <= cols.min() and cols.max() <= hi[0], (cols.min(), lo, hi)
+    assert lo[1] <= rows.min() and rows.max() <= hi[1], (rows.min(), lo, hi)
 
 
 def test_ground_truth_panel_on_the_left(visualizer, image, tmp_path):
