@@ -140,6 +140,7 @@ def test_same_prediction_as_the_training_pipeline(tiny_cfg, tiny_checkpoint,
                                expected.pred_instances_3d.bboxes_3d.tensor)
 
 
+@pytest.mark.numerics
 def test_batch_of_two_equals_two_single_runs(inferencer, forward_motion,
                                              small_p2, make_frame):
     inputs = [

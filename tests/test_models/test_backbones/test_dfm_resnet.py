@@ -90,6 +90,7 @@ def test_output_shapes(size):
                                               (batch, 128, h4, w4)]
 
 
+@pytest.mark.numerics
 def test_flip_equivariance_proves_centring():
     """With left-right symmetric kernels the network commutes with a flip
     ``u -> W - 1 - u`` exactly when stride-s pixel j sits on image pixel
@@ -103,29 +104,36 @@ def test_flip_equivariance_proves_centring():
         for m in model.modules():
             if isinstance(m, nn.Conv2d):
                 m.weight.copy_((m.weight + m.weight.flip(-1)) / 2)
-    model.eval()
+    model.eval().double()
+    # float64: the flipped image sums each conv's products in another
+    # order, which differs by at most K * 2**-53 * sum|terms| ~ 1e-12 for
+    # K <= 4608 (a float32 comparison would need ~1e-4)
     with torch.no_grad():
-        x = torch.randn(1, 3, 12, 65)
+        x = torch.randn(1, 3, 12, 65, dtype=torch.float64)
         for out, out_flip in zip(model(x), model(x.flip(-1))):
             torch.testing.assert_close(
-                out.flip(-1), out_flip, atol=1e-5, rtol=1e-5)
-        x = torch.randn(1, 3, 12, 67)
+                out.flip(-1), out_flip, atol=1e-10, rtol=0)
+        x = torch.randn(1, 3, 12, 67, dtype=torch.float64)
         out, out_flip = model(x)[-1], model(x.flip(-1))[-1]
         assert (out.flip(-1) - out_flip).abs().max() > 0.05
 
 
+@pytest.mark.numerics
 def test_batch_invariance_eval():
     torch.manual_seed(1)
     model = DfMResNet()
     _randomize_norms(model)
-    model.eval()
-    x = torch.randn(3, 3, 16, 24)
+    model.eval().double()
+    # float64: batch-of-1 and batch-of-3 kernels sum the K <= 4608 (512 x
+    # 3 x 3) products of a conv in other orders, which differs by at most
+    # K * 2**-53 * sum|terms| ~ 1e-12 here (float32's 2**-24 allows ~1e-4)
+    x = torch.randn(3, 3, 16, 24, dtype=torch.float64)
     with torch.no_grad():
         batched = model(x)
         single = [model(x[i:i + 1]) for i in range(3)]
     for level, out in enumerate(batched):
         torch.testing.assert_close(
-            out, torch.cat([s[level] for s in single]), atol=1e-5, rtol=1e-5)
+            out, torch.cat([s[level] for s in single]), atol=1e-10, rtol=0)
 
 
 @pytest.mark.parametrize('norm_cfg', [

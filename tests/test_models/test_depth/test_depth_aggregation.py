@@ -140,6 +140,7 @@ def test_dual_path_shapes_and_split_input():
     torch.testing.assert_close(p_stereo2, p_stereo, atol=1e-5, rtol=0)
 
 
+@pytest.mark.numerics
 def test_dual_path_batch_invariance_eval():
     torch.manual_seed(0)
     cur, warped, _ = _volumes(batch=3)

@@ -160,15 +160,19 @@ def test_head_shapes_loss_and_prediction(out_stride):
     assert (pred >= 2.0).all() and (pred <= 10.0).all()
 
 
+@pytest.mark.numerics
 def test_head_batch_invariance_eval():
     torch.manual_seed(0)
-    head = _head().eval()
-    fused = torch.randn(3, 2, 5, 3, 4)
+    head = _head().eval().double()
+    # float64: batch shapes pick other kernels, whose sums of K <= 54
+    # (2 x 27) products differ by at most K * 2**-53 * sum|terms| ~ 1e-14
+    fused = torch.randn(3, 2, 5, 3, 4, dtype=torch.float64)
     with torch.no_grad():
         batched = head.predict_depth_map(head(fused), (12, 16))
         for i in range(3):
             single = head.predict_depth_map(head(fused[i:i + 1]), (12, 16))
-            torch.testing.assert_close(batched[i:i + 1], single)
+            torch.testing.assert_close(
+                batched[i:i + 1], single, atol=1e-10, rtol=0)
 
 
 def test_head_bad_config_and_inputs_raise():

@@ -116,9 +116,12 @@ def test_loss_and_gradients_through_both_paths(tiny_cfg, packed_samples,
         assert bool(grad_img[:, 1].abs().sum() > 0) == sees_prev, name
 
 
+@pytest.mark.numerics
 def test_predict_is_batch_invariant(tiny_cfg, packed_samples, make_batch):
     """Two differently augmented samples (one flipped: mirrored cam2img,
-    cur2prev and boxes) predicted together equal each predicted alone."""
+    cur2prev and boxes) predicted together equal each predicted in a batch
+    of its own copies: a sample using another's image, metas or poses
+    breaks it."""
     model = build(tiny_cfg).eval()
     model.bbox_head.test_cfg.update(score_thr=0.0, max_num=10, nms_pre=100)
     names = ('plain', 'flipped')
@@ -126,27 +129,25 @@ def test_predict_is_batch_invariant(tiny_cfg, packed_samples, make_batch):
         pair = model(
             **make_batch(model, [packed_samples[n] for n in names]),
             mode='predict')
+        # each sample in a batch of the same shape, at the same position:
+        # the same kernels sum in the same order, so any difference is a
+        # sample reading another's data (mmcv's rotated NMS has no float64
+        # CPU kernel, so the float64 route of the other identity tests is
+        # closed here; batch-of-1 vs batch-of-2 kernels differ by float32
+        # rounding on AVX2-only CPUs)
         alone = [
-            model(**make_batch(model, [packed_samples[n]]), mode='predict')[0]
-            for n in names
+            model(
+                **make_batch(model, [packed_samples[n]] * 2),
+                mode='predict')[slot] for slot, n in enumerate(names)
         ]
     for together, single in zip(pair, alone):
-        torch.testing.assert_close(
-            together.pred_depth_map,
-            single.pred_depth_map,
-            atol=1e-3,
-            rtol=1e-4)
-        torch.testing.assert_close(
-            together.pred_fusion_weight,
-            single.pred_fusion_weight,
-            atol=1e-5,
-            rtol=1e-4)
+        assert torch.equal(together.pred_depth_map, single.pred_depth_map)
+        assert torch.equal(together.pred_fusion_weight,
+                           single.pred_fusion_weight)
         a, b = together.pred_instances_3d, single.pred_instances_3d
         assert len(a.scores_3d) == len(b.scores_3d) == 10
-        torch.testing.assert_close(
-            a.scores_3d, b.scores_3d, atol=1e-5, rtol=1e-4)
-        torch.testing.assert_close(
-            a.bboxes_3d.tensor, b.bboxes_3d.tensor, atol=1e-3, rtol=1e-4)
+        assert torch.equal(a.scores_3d, b.scores_3d)
+        assert torch.equal(a.bboxes_3d.tensor, b.bboxes_3d.tensor)
     # the two samples really differ
     assert not torch.allclose(pair[0].pred_depth_map, pair[1].pred_depth_map)
 

@@ -92,6 +92,7 @@ def test_voxels_sample_their_projection(stride):
     assert np.abs(sampled[far]).max() == 0
 
 
+@pytest.mark.numerics
 def test_batch_invariance_and_gradients():
     lifting = StereoVolumeToVoxel((2.0, -8.0, -2.0, 34.0, 8.0, 2.0),
                                   (1.0, 1.0, 1.0), (2.0, 34.0), 4)

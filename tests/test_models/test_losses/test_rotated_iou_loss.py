@@ -154,6 +154,7 @@ def test_nearly_identical_boxes():
     assert iou.min().item() > 1 - 1e-5 and iou.max().item() <= 1
 
 
+@pytest.mark.numerics
 def test_batch_shapes_and_invariance():
     gen = torch.Generator().manual_seed(3)
     b1 = random_boxes(24, gen).reshape(2, 3, 4, 5)

@@ -40,6 +40,22 @@ def _small_model() -> tuple:
     return backbone, neck
 
 
+#: Tolerance of the identity claims below (batch invariance, only what is
+#: asked computed, flips), which run in float64: two kernels summing the
+#: same K <= 5000 products (the widest 3x3 conv: 512 channels x 9) in a
+#: different order differ by at most K * 2**-53 * sum|terms| ~ 1e-12 on
+#: these O(1) activations; float32 (2**-24) would allow ~1e-4, which is
+#: why a float32 comparison at 1e-6 failed on AVX2-only CPUs (oneDNN picks
+#: other kernels per batch shape).
+FLOAT64_ATOL = 1e-10
+
+
+def _float64(*models: nn.Module) -> None:
+    """Cast the models to float64 (inputs must be float64 too)."""
+    for model in models:
+        model.double()
+
+
 def _ceil_div(n: int, d: int) -> int:
     return -(-n // d)
 
@@ -159,6 +175,7 @@ def test_parameter_counts():
     assert n_backbone + n_neck == 4006720 + 1192032
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize('spp_cells,pyramid,width', [
     ((64, 32), True, 65),
     ((16, 8), False, 61),
@@ -175,18 +192,19 @@ def test_flip_equivariance_proves_centring(spp_cells, pyramid, width):
     _symmetrize_and_randomize(backbone, neck)
     backbone.eval()
     neck.eval()
-    img = torch.randn(1, 3, 12, width)
+    _float64(backbone, neck)
+    img = torch.randn(1, 3, 12, width, dtype=torch.float64)
     with torch.no_grad():
         outs = neck([img, *backbone(img)])
         flipped = neck([img.flip(-1), *backbone(img.flip(-1))])
     for key in ('geo', 'geo_full', 'sem'):
         torch.testing.assert_close(
-            outs[key].flip(-1), flipped[key], atol=1e-5, rtol=1e-5)
+            outs[key].flip(-1), flipped[key], atol=FLOAT64_ATOL, rtol=0)
         assert outs[key].abs().mean() > 0.01
     for level, (out, out_flip) in enumerate(
             zip(outs.get('sem_pyramid', ()), flipped.get('sem_pyramid', ()))):
         torch.testing.assert_close(
-            out.flip(-1), out_flip, atol=1e-5, rtol=1e-5)
+            out.flip(-1), out_flip, atol=FLOAT64_ATOL, rtol=0)
 
 
 def _shift_equivariance_error(neck: DfMFeatureNeck) -> float:
@@ -196,7 +214,8 @@ def _shift_equivariance_error(neck: DfMFeatureNeck) -> float:
     torch.manual_seed(0)
     h, w, shift = 12, 253, 16
     feats = [
-        torch.randn(1, c, _ceil_div(h, s), _ceil_div(w, s))
+        torch.randn(
+            1, c, _ceil_div(h, s), _ceil_div(w, s), dtype=torch.float64)
         for c, s in zip(neck.in_channels, (1, 2, 4, 4, 4))
     ]
     shifted = [
@@ -219,6 +238,7 @@ def _shift_equivariance_error(neck: DfMFeatureNeck) -> float:
     return float(error)
 
 
+@pytest.mark.numerics
 def test_shift_equivariance_of_neck(monkeypatch):
     """The neck resamples on the stride grid without any scale distortion
     (SPP cells of 2 and 1 stride-4 pixels so the shift tiles them; BN in
@@ -226,7 +246,8 @@ def test_shift_equivariance_of_neck(monkeypatch):
     naive ``F.interpolate(align_corners=False)`` upsampling fails it."""
     neck = DfMFeatureNeck(spp_cells=(2, 1), norm_cfg=dict(type="BN"))
     neck.eval()
-    assert _shift_equivariance_error(neck) < 1e-5
+    _float64(neck)
+    assert _shift_equivariance_error(neck) < FLOAT64_ATOL
 
     def naive(x, size):
         return F.interpolate(
@@ -236,13 +257,15 @@ def test_shift_equivariance_of_neck(monkeypatch):
     assert _shift_equivariance_error(neck) > 1e-3
 
 
+@pytest.mark.numerics
 def test_batch_invariance_eval():
     torch.manual_seed(1)
     backbone, neck = DfMResNet(), DfMFeatureNeck()
     _symmetrize_and_randomize(backbone)
     backbone.eval()
     neck.eval()
-    img = torch.randn(3, 3, 16, 24)
+    _float64(backbone, neck)
+    img = torch.randn(3, 3, 16, 24, dtype=torch.float64)
     with torch.no_grad():
         batched = neck([img, *backbone(img)])
         single = [
@@ -252,14 +275,14 @@ def test_batch_invariance_eval():
         torch.testing.assert_close(
             batched[key],
             torch.cat([s[key] for s in single]),
-            atol=1e-5,
-            rtol=1e-5)
+            atol=FLOAT64_ATOL,
+            rtol=0)
     for level, out in enumerate(batched['sem_pyramid']):
         torch.testing.assert_close(
             out,
             torch.cat([s['sem_pyramid'][level] for s in single]),
-            atol=1e-5,
-            rtol=1e-5)
+            atol=FLOAT64_ATOL,
+            rtol=0)
 
 
 def test_gradients_reach_every_parameter():
@@ -278,6 +301,7 @@ def test_gradients_reach_every_parameter():
     assert backbone.conv1.weight.grad.abs().sum() > 0
 
 
+@pytest.mark.numerics
 def test_outputs_and_semantic_index_compute_only_what_is_asked():
     """The options skip work (checked on the modules' inputs) without
     changing values: the semantic branch runs on the indexed samples only,
@@ -286,6 +310,7 @@ def test_outputs_and_semantic_index_compute_only_what_is_asked():
     backbone, neck = _small_model()
     backbone.eval()
     neck.eval()
+    _float64(backbone, neck)
     seen = {}
 
     def record(name):
@@ -297,7 +322,7 @@ def test_outputs_and_semantic_index_compute_only_what_is_asked():
 
     neck.sem_head.register_forward_hook(record('sem'))
     neck.geo_head[1].register_forward_hook(record('geo_1x1'))
-    img = torch.randn(4, 3, 20, 36)
+    img = torch.randn(4, 3, 20, 36, dtype=torch.float64)
     index = torch.tensor([2, 0])
     with torch.no_grad():
         feats = [img, *backbone(img)]
@@ -313,16 +338,18 @@ def test_outputs_and_semantic_index_compute_only_what_is_asked():
         assert seen == {'geo_1x1': [(4, 32, 5, 9)], 'sem': [(1, concat, 5, 9)]}
     assert set(part) == {'geo', 'sem', 'sem_pyramid'}
     assert set(geo_only) == {'geo'} and set(sem_only) == {'sem'}
+    # the semantic branch sees a batch of 2 (1) instead of 4 and the 1x1
+    # conv fewer pixels: other kernels, the same values (float64)
     for geo in (part['geo'], geo_only['geo']):
         assert geo.is_contiguous()
-        torch.testing.assert_close(geo, full['geo'], atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(geo, full['geo'], atol=FLOAT64_ATOL, rtol=0)
     torch.testing.assert_close(
-        part['sem'], full['sem'][index], atol=1e-6, rtol=1e-5)
+        part['sem'], full['sem'][index], atol=FLOAT64_ATOL, rtol=0)
     torch.testing.assert_close(
-        sem_only['sem'], full['sem'][3:], atol=1e-6, rtol=1e-5)
+        sem_only['sem'], full['sem'][3:], atol=FLOAT64_ATOL, rtol=0)
     assert len(part['sem_pyramid']) == 5
     for ours, ref in zip(part['sem_pyramid'], full['sem_pyramid']):
-        torch.testing.assert_close(ours, ref[index], atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(ours, ref[index], atol=FLOAT64_ATOL, rtol=0)
 
     for outputs in (['depth'], 'geo'):
         with pytest.raises(ValueError, match='outputs must be a subset'):

@@ -193,6 +193,7 @@ def _augmented_cam(scale, x0, y0, flip, width):
     return aug @ P2 @ mirror
 
 
+@pytest.mark.numerics
 def test_batch_invariance_with_different_augmentations_and_poses():
     torch.manual_seed(0)
     neck = _neck(depths=(2.0, 40.0, 5), stride=4)

@@ -226,14 +226,18 @@ def test_depth_gradient_only_through_smoothness_by_default():
     assert torch.isfinite(grad).all() and grad.abs().sum() > 0
 
 
+@pytest.mark.numerics
 def test_batch_invariance_in_eval():
-    head = _head().eval()
-    cur, prev = _feats(batch=3, num_prev=2)
+    head = _head().eval().double()
+    # float64: batch shapes pick other kernels, whose sums of K <= 1440
+    # (16 channels x 9 x 10 pixels of the pooled regression) differ by at
+    # most K * 2**-53 * sum|terms| ~ 1e-13 (float32's 2**-24: ~1e-4)
+    cur, prev = (x.double() for x in _feats(batch=3, num_prev=2))
     with torch.no_grad():
         batched = head.predict(cur, prev)
         single = torch.cat(
             [head.predict(cur[i:i + 1], prev[i:i + 1]) for i in range(3)])
-    torch.testing.assert_close(batched, single, atol=1e-6, rtol=0)
+    torch.testing.assert_close(batched, single, atol=1e-10, rtol=0)
 
 
 def test_static_camera_is_identity_and_masked_out():
