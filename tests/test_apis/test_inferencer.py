@@ -57,23 +57,66 @@ def test_registered():
     assert VISUALIZERS.get('DfMLocalVisualizer') is DfMLocalVisualizer
 
 
+def bilinear_mean(values: np.ndarray, img_aug_mat: np.ndarray, ori_hw: tuple,
+                  stride: int, valid_hw: tuple) -> float:
+    """Mean over the original pixels inside the augmented image content
+    of a stride-``stride`` map read bilinearly (edge values replicated) at
+    ``img_aug_mat @ p / stride`` (axis-aligned augmentations)."""
+    aug = np.asarray(img_aug_mat, dtype=np.float64)
+    assert aug[0, 1] == aug[1, 0] == 0
+    v, u = np.mgrid[:ori_hw[0], :ori_hw[1]].astype(np.float64)
+    aug_u, aug_v = aug[0, 0] * u + aug[0, 2], aug[1, 1] * v + aug[1, 2]
+    inside = ((aug_u >= -0.5) & (aug_u <= valid_hw[1] - 0.5) & (aug_v >= -0.5)
+              & (aug_v <= valid_hw[0] - 0.5))
+    x, y = aug_u[inside] / stride, aug_v[inside] / stride
+    height, width = values.shape
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+
+    def at(row, col):
+        return values[np.clip(row, 0, height - 1), np.clip(col, 0, width - 1)]
+
+    read = ((1 - fy) * ((1 - fx) * at(y0, x0) + fx * at(y0, x0 + 1)) + fy *
+            ((1 - fx) * at(y0 + 1, x0) + fx * at(y0 + 1, x0 + 1)))
+    return float(read.mean())
+
+
 def test_outputs_written_and_readable(inferencer, frame_files, tmp_path,
                                       forward_motion, small_p2):
-    result = inferencer(
-        dict(
-            img=str(frame_files['cur']),
-            prev_imgs=[str(frame_files['prev'])],
-            cam2img=small_p2[:3],
-            cur2prev=forward_motion,
-            gt_bboxes_3d=[[1.0, 1.6, 12.0, 4.0, 1.5, 1.6, 0.0]]),
-        out_dir=str(tmp_path),
-        pred_score_thr=0.0,
-        return_vis=True)
+    """The written predictions, labels and pictures, and the mean fusion
+    weight: the mean over the original image of the model's stride-4
+    weight map (``return_datasamples``) read bilinearly, computed here.
+
+    Catches (verified) the weight map resampled with stride 1 instead of
+    the feature stride (the mean of its top-left quarter only)."""
+    inputs = dict(
+        img=str(frame_files['cur']),
+        prev_imgs=[str(frame_files['prev'])],
+        cam2img=small_p2[:3],
+        cur2prev=forward_motion,
+        gt_bboxes_3d=[[1.0, 1.6, 12.0, 4.0, 1.5, 1.6, 0.0]])
+    # the initialized fusion weight is 0.5 everywhere: random phi weights
+    # (restored afterwards) make it vary over the image
+    phi = inferencer.model.fusion.phi
+    saved = copy.deepcopy(phi.state_dict())
+    try:
+        torch.nn.init.normal_(
+            phi.weight, std=0.2, generator=torch.Generator().manual_seed(0))
+        result = inferencer(
+            inputs, out_dir=str(tmp_path), pred_score_thr=0.0, return_vis=True)
+        sample = inferencer(inputs, return_datasamples=True)['predictions'][0]
+    finally:
+        phi.load_state_dict(saved)
     pred = result['predictions'][0]
     assert pred['name'] == 'cur' and len(pred['scores_3d']) > 0
     np.testing.assert_allclose(pred['cur2prev'][0], forward_motion)
     np.testing.assert_allclose(pred['cam2img'], small_p2)
-    assert 0.0 <= pred['mean_fusion_weight'] <= 1.0
+    weight = sample.pred_fusion_weight.numpy()
+    assert weight.std() > 1e-3  # not constant: the resampling matters
+    expected = bilinear_mean(weight, sample.metainfo['img_aug_mat'][0],
+                             FRAME_HW, 4, tuple(sample.pred_depth_map.shape))
+    # float32 map, averaged over 18,600 pixels in float32 and float64
+    assert pred['mean_fusion_weight'] == pytest.approx(expected, rel=1e-5)
     assert set(pred['label_names']) <= set(CLASSES)
     saved = json.loads((tmp_path / 'preds' / 'cur.json').read_text())
     assert saved['scores_3d'] == pytest.approx(pred['scores_3d'])
