@@ -18,6 +18,7 @@ from mmengine import load
 from mmengine.config import Config
 from mmengine.registry import init_default_scope
 
+from dfm.geometry import project_points
 from dfm.visualization import DfMLocalVisualizer
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -136,10 +137,12 @@ def test_show_dir_draws_boxes_on_original_images(show_dir_run):
 
 def test_show_dir_writes_a_panel_per_sample(show_dir_run):
     """Beside each picture, ``NAME_panel.jpg``: the boxes with the
-    ground truth (green, from the sample's ``eval_ann_info``), the depth,
-    the error against the LiDAR depth map and the fusion weight."""
+    ground truth (green, from the sample's ``eval_ann_info``, where the
+    info's P2 projects it), the depth, the error against the LiDAR depth
+    map and the fusion weight."""
     shows = list(show_dir_run['work_dir'].glob('*/show'))
     infos = show_dir_run['infos']['data_list']
+    corners_checked = 0
     for info in infos:
         stem = Path(info['images']['CAM2']['img_path']).stem
         panel = mmcv.imread(
@@ -152,9 +155,31 @@ def test_show_dir_writes_a_panel_per_sample(show_dir_run):
             panel[strip_h:strip_h + tile_h, :640],
             panel[2 * strip_h + tile_h:, :640]
         ]
-        green = np.abs(tiles[0].astype(int) - (60, 220, 60)).sum(-1) < 90
-        if len(info['instances']):
-            assert green.sum() > 20, stem
         # the error tile is coloured (the grey "no LiDAR" tile is not)
         spread = tiles[1].max(-1).astype(int) - tiles[1].min(-1)
         assert (spread > 40).sum() > 100, stem
+        green = np.abs(tiles[0].astype(int) - (60, 220, 60)).sum(-1) < 90
+        # the ground-truth corners (in front, inside the image) are green
+        # where P2 projects them, scaled to the tile
+        gt = [
+            inst['bbox_3d'] for inst in info['instances']
+            if inst['bbox_label_3d'] >= 0
+        ]
+        if not gt:
+            continue
+        corners = CameraInstance3DBoxes(torch.tensor(
+            gt, dtype=torch.float32)).corners.reshape(-1, 3)
+        uv, depth = project_points(
+            corners.double(),
+            torch.as_tensor(np.asarray(info['images']['CAM2']['cam2img'])))
+        uv, depth = uv.numpy(), depth.numpy()
+        inside = (depth > 0.5) & (uv >= 0).all(1) & (uv[:, 0] <= 247) & (
+            uv[:, 1] <= 74)
+        tile_uv = (uv[inside] + 0.5) * (640 / 248) - 0.5
+        near = [
+            green[max(int(v) - 3, 0):int(v) + 4,
+                  max(int(u) - 3, 0):int(u) + 4].any() for u, v in tile_uv
+        ]
+        assert not near or np.mean(near) > 0.7, (stem, near)
+        corners_checked += len(near)
+    assert corners_checked >= 8
