@@ -143,15 +143,17 @@ def test_dual_path_shapes_and_split_input():
 @pytest.mark.numerics
 def test_dual_path_batch_invariance_eval():
     torch.manual_seed(0)
-    cur, warped, _ = _volumes(batch=3)
-    model = _small_dual().eval()
+    cur, warped = (x.double() for x in _volumes(batch=3)[:2])
+    model = _small_dual().eval().double()
     with torch.no_grad():
         batched = model(cur, (cur, warped))
         for i in range(3):
             single = model(cur[i:i + 1], (cur[i:i + 1], warped[i:i + 1]))
             for b_out, s_out in zip(batched, single):
+                # float64: other 3D-conv kernels per batch shape differ by
+                # K * 2**-53 * sum|terms| ~ 1e-13 (float32: 3e-6 measured)
                 torch.testing.assert_close(
-                    b_out[i:i + 1], s_out, atol=1e-5, rtol=0)
+                    b_out[i:i + 1], s_out, atol=1e-10, rtol=0)
 
 
 def test_single_path_builds_and_registry():
