@@ -1,6 +1,7 @@
 """DfMLoggerHook: the metrics JSON of a test run (mmengine's Runner, as
 ``tools/test.py`` builds it) has plain numbers, not null."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,3 +88,17 @@ def test_plain_numbers_nested():
     assert out == dict(a=0.5, b=[2, (True, 'x')], c=None)
     assert type(out['a']) is float and type(out['b'][0]) is int
     assert type(out['b'][1]) is tuple and type(out['b'][1][0]) is bool
+
+
+def test_configs_use_the_hook():
+    """The DfM runtime's logger hook (what tools/test.py's Runner builds
+    from the config, in mmdet3d's scope) is DfMLoggerHook."""
+    from mmengine.config import Config
+    from mmengine.registry import HOOKS, DefaultScope
+    config = (
+        Path(__file__).resolve().parents[2] / 'configs' / 'dfm' /
+        'dfm_tiny_1xb1-2iter_synthetic-quick.py')
+    cfg = Config.fromfile(str(config))
+    with DefaultScope.overwrite_default_scope(cfg.default_scope):
+        hook = HOOKS.build(cfg.default_hooks.logger)
+    assert type(hook) is DfMLoggerHook
