@@ -147,6 +147,33 @@ def synthetic_tree(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope='session')
+def val_split_pixels(synthetic_tree) -> Dict[str, int]:
+    """``{'all': n, 'fg': n}``: the LiDAR pixels of the val split within
+    the depth metric's range (and inside GT boxes), counted on the quick
+    config's own validation dataset."""
+    from mmdet3d.registry import DATASETS
+    from mmengine.config import Config
+    from mmengine.registry import init_default_scope
+    cfg = Config.fromfile(str(QUICK_CONFIG))
+    cfg.merge_from_dict(
+        dict(item.split('=', 1) for item in data_options(synthetic_tree)))
+    depth_range = [
+        e for e in cfg.val_evaluator if e['type'] == 'DfMDepthMetric'
+    ][0]['depth_range']
+    init_default_scope('mmdet3d')
+    dataset = DATASETS.build(cfg.val_dataloader.dataset)
+    counts = dict(all=0, fg=0)
+    for i in range(len(dataset)):
+        sample = dataset[i]['data_samples']
+        depth = sample.gt_depth_map.numpy()
+        valid = (depth > 0) & (depth >= depth_range[0]) & (
+            depth <= depth_range[1])
+        counts['all'] += int(valid.sum())
+        counts['fg'] += int((valid & sample.gt_fg_mask.numpy()).sum())
+    return counts
+
+
+@pytest.fixture(scope='session')
 def trained_run(synthetic_tree, tmp_path_factory) -> ToolRun:
     """The quick config trained through ``tools/train.py``."""
     work_dir = tmp_path_factory.mktemp('train')

@@ -28,20 +28,34 @@ def assert_same_metrics(got: dict, expected: dict) -> None:
             expected[key], rel=1e-6, abs=1e-6), key
 
 
-def test_train_validates_and_checkpoints(trained_run):
+def test_train_validates_and_checkpoints(trained_run, val_split_pixels):
+    """Training, then validation over the whole val split, then the
+    checkpoint. The validation's depth pixel counts equal those of the val
+    split (its 2 samples, counted here on the config's val dataset), and
+    KittiMetric reports every class, box kind, difficulty and threshold.
+
+    Catches (verified) foreground pixels without LiDAR counted by the depth
+    metric (``err[fg]`` instead of ``err[valid & fg]``), which the former
+    ``num_all >= num_fg > 0`` and ``0 <= AP <= 100`` checks let through;
+    a validation over part of the split would change the counts too. (The
+    APs of the 2-iteration model are 0: only their presence is checked.)"""
     assert 'Iter(train) [2/2]' in trained_run.output
     metrics = trained_run.val_metrics()
+    prefix = 'Kitti metric/pred_instances_3d/KITTI/'
     for cls in CLASSES:
-        for kind in ('3D', 'BEV'):
-            key = (f'Kitti metric/pred_instances_3d/KITTI/{cls}_{kind}_'
-                   'AP40_moderate_strict')
-            assert 0.0 <= metrics[key] <= 100.0, key
+        for kind in ('3D', 'BEV', '2D'):
+            for ap in ('AP11', 'AP40'):
+                for difficulty in ('easy', 'moderate', 'hard'):
+                    for level in ('strict', 'loose'):
+                        key = f'{prefix}{cls}_{kind}_{ap}_{difficulty}_{level}'
+                        assert math.isfinite(metrics[key]), key
     for key in DEPTH_KEYS:
         assert math.isfinite(metrics[key]), key
     assert metrics['depth/all_median_err'] > 0
-    num_all, num_fg = (
-        metrics[f'depth/{part}_num_pixels'] for part in ('all', 'fg'))
-    assert num_all >= num_fg > 0
+    expected = val_split_pixels
+    assert expected['all'] > expected['fg'] > 0
+    for part in ('all', 'fg'):
+        assert metrics[f'depth/{part}_num_pixels'] == expected[part], part
     checkpoint = torch.load(
         trained_run.work_dir / 'iter_2.pth',
         map_location='cpu',
