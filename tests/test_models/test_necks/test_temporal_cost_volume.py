@@ -334,6 +334,7 @@ def test_bad_inputs_raise():
         TemporalCostVolume(stride=0)
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize('kernel, padding, depths', [(3, 1, 6), (3, 0, 5),
                                                      ((5, 3, 3), (2, 1, 1), 7),
                                                      ((3, 1, 1), (1, 0, 0), 4),
@@ -342,10 +343,14 @@ def test_bad_inputs_raise():
 def test_split_conv3d_equals_conv3d_on_the_concatenation(
         kernel, padding, depths, warp_channels):
     torch.manual_seed(0)
-    layer = SplitConv3d(4, warp_channels, 5, kernel, padding)
-    cur = torch.randn(2, 4, 6, 7, requires_grad=True)
+    # float64: the split and the concatenated conv sum K <= 525 (7 x 75)
+    # products (weight gradients 588) in other orders, which differs by
+    # at most K * 2**-53 * sum|terms| ~ 1e-12 (float32: 5e-5 measured)
+    layer = SplitConv3d(4, warp_channels, 5, kernel, padding).double()
+    cur = torch.randn(2, 4, 6, 7, dtype=torch.float64, requires_grad=True)
+    shape = (2, warp_channels, depths, 6, 7)
     warped = (
-        torch.randn(2, warp_channels, depths, 6, 7, requires_grad=True)
+        torch.randn(*shape, dtype=torch.float64, requires_grad=True)
         if warp_channels else None)
     volume = cur[:, :, None].expand(2, 4, depths, 6, 7)
     if warped is not None:
@@ -353,14 +358,14 @@ def test_split_conv3d_equals_conv3d_on_the_concatenation(
     expected = layer.conv(volume)
     out = layer(cur, warped, None if warped is not None else depths)
     assert out.shape == expected.shape
-    torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out, expected, atol=1e-10, rtol=0)
     grad = torch.randn_like(out)
     inputs = [cur] + ([warped] if warped is not None else [])
     params = list(layer.parameters())
     ref_grads = torch.autograd.grad(expected, inputs + params, grad)
     grads = torch.autograd.grad(out, inputs + params, grad)
     for g, r in zip(grads, ref_grads):
-        torch.testing.assert_close(g, r, atol=1e-4, rtol=1e-5)
+        torch.testing.assert_close(g, r, atol=1e-10, rtol=0)
 
 
 def test_split_conv3d_on_the_cost_volume_halves():
