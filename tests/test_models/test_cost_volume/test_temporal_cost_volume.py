@@ -39,8 +39,18 @@ def _neck(depths=(2.0, 8.0, 4), stride=1):
 
 
 def test_registered_and_depth_buffer_shared_with_depth_bins():
+    """The default candidate depths are the paper's 72 over [2, 59.6] m,
+    both ends included (hand-computed: ``2 + 57.6 i / 71``), and the same
+    centres as the depth head's (``depth_bin_centers``).
+
+    Catches (verified) centres of half-open bins (``2 + 57.6 (i + 0.5) /
+    72``) in ``depth_bin_centers``, which the comparison with
+    ``depth_bin_centers`` alone cannot see."""
     neck = MODELS.build(dict(type='TemporalCostVolume'))
     assert isinstance(neck, TemporalCostVolume)
+    hand = 2.0 + 57.6 * np.arange(72) / 71
+    # float32 centres of values up to 59.6: 4e-6 rounding
+    np.testing.assert_allclose(neck.depths.numpy(), hand, rtol=0, atol=1e-5)
     torch.testing.assert_close(neck.depths, depth_bin_centers(2.0, 59.6, 72))
     assert neck.num_depths == 72 and neck.stride == 4
     assert 'depths' not in neck.state_dict()
@@ -183,6 +193,7 @@ def _augmented_cam(scale, x0, y0, flip, width):
     return aug @ P2 @ mirror
 
 
+@pytest.mark.numerics
 def test_batch_invariance_with_different_augmentations_and_poses():
     torch.manual_seed(0)
     neck = _neck(depths=(2.0, 40.0, 5), stride=4)
@@ -314,6 +325,7 @@ def test_bad_inputs_raise():
         TemporalCostVolume(stride=0)
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize('kernel, padding, depths', [(3, 1, 6), (3, 0, 5),
                                                      ((5, 3, 3), (2, 1, 1), 7),
                                                      ((3, 1, 1), (1, 0, 0), 4),
@@ -322,10 +334,14 @@ def test_bad_inputs_raise():
 def test_split_conv3d_equals_conv3d_on_the_concatenation(
         kernel, padding, depths, warp_channels):
     torch.manual_seed(0)
-    layer = SplitConv3d(4, warp_channels, 5, kernel, padding)
-    cur = torch.randn(2, 4, 6, 7, requires_grad=True)
+    # float64: the split and the concatenated conv sum K <= 525 (7 x 75)
+    # products (weight gradients 588) in other orders, which differs by
+    # at most K * 2**-53 * sum|terms| ~ 1e-12 (float32: 5e-5 measured)
+    layer = SplitConv3d(4, warp_channels, 5, kernel, padding).double()
+    cur = torch.randn(2, 4, 6, 7, dtype=torch.float64, requires_grad=True)
+    shape = (2, warp_channels, depths, 6, 7)
     warped = (
-        torch.randn(2, warp_channels, depths, 6, 7, requires_grad=True)
+        torch.randn(*shape, dtype=torch.float64, requires_grad=True)
         if warp_channels else None)
     volume = cur[:, :, None].expand(2, 4, depths, 6, 7)
     if warped is not None:
@@ -333,14 +349,14 @@ def test_split_conv3d_equals_conv3d_on_the_concatenation(
     expected = layer.conv(volume)
     out = layer(cur, warped, None if warped is not None else depths)
     assert out.shape == expected.shape
-    torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out, expected, atol=1e-10, rtol=0)
     grad = torch.randn_like(out)
     inputs = [cur] + ([warped] if warped is not None else [])
     params = list(layer.parameters())
     ref_grads = torch.autograd.grad(expected, inputs + params, grad)
     grads = torch.autograd.grad(out, inputs + params, grad)
     for g, r in zip(grads, ref_grads):
-        torch.testing.assert_close(g, r, atol=1e-4, rtol=1e-5)
+        torch.testing.assert_close(g, r, atol=1e-10, rtol=0)
 
 
 def test_split_conv3d_on_the_cost_volume_halves():
