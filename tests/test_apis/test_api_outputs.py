@@ -11,7 +11,7 @@ from mmengine.structures import InstanceData
 
 from dfm.apis import kitti_result_lines, prediction_to_dict
 from dfm.datasets.converters.kitti_io import read_label
-from dfm.datasets.transforms import crop_matrix
+from dfm.geometry import crop_matrix
 
 P2 = np.array([[721.5377, 0.0, 609.5593, 44.85728],
                [0.0, 721.5377, 172.854, 0.2163791],

@@ -36,8 +36,7 @@ def test_bf16_training_step_keeps_the_float32_islands(monkeypatch):
     imgs, samples = build_samples(1, torch.Generator().manual_seed(7))
     before = [p.detach().clone() for p in model.parameters()]
     log_vars = model.train_step(
-        dict(inputs=dict(img=list(imgs)), data_samples=samples),
-        optim_wrapper)
+        dict(inputs=dict(img=list(imgs)), data_samples=samples), optim_wrapper)
     assert dtypes == {
         'backbone': torch.bfloat16,
         'plane-sweep grid': torch.float32,
@@ -46,9 +45,7 @@ def test_bf16_training_step_keeps_the_float32_islands(monkeypatch):
     for name, value in log_vars.items():
         assert torch.isfinite(torch.as_tensor(value)).all(), name
     assert 'loss_photometric' in log_vars and 'loss_depth' in log_vars
-    moved = [
-        not torch.equal(a, b) for a, b in zip(before, model.parameters())
-    ]
+    moved = [not torch.equal(a, b) for a, b in zip(before, model.parameters())]
     assert sum(moved) > len(moved) // 2
     assert all(torch.isfinite(p).all() for p in model.parameters())
 

@@ -34,10 +34,10 @@ def test_reads_the_metainfo_once_into_typed_tensors():
     static_camera False, no exact pose unless every sample has one)."""
     samples = [
         sample(pose_valid=np.array([True, False]), static_camera=True),
-        sample(cur2prev_exact=np.stack([forward(1.1), forward(2.2)]))
+        sample(
+            cur2prev_exact=np.stack([forward(1.1), forward(2.2)]))
     ]
-    geometry = BatchGeometry.from_data_samples(samples, 3,
-                                               torch.device('cpu'))
+    geometry = BatchGeometry.from_data_samples(samples, 3, torch.device('cpu'))
     assert geometry.cam2img.shape == (2, 3, 4, 4)
     assert geometry.cam2img.dtype == torch.float64
     assert geometry.img_shape.tolist() == [[64, 160], [64, 160]]
@@ -64,8 +64,7 @@ def test_predicted_pose_is_a_new_record():
     with the detached prediction, every frame (pose-free) or the known
     ones (refine)."""
     samples = [sample(pose_valid=np.array([True, False]))]
-    geometry = BatchGeometry.from_data_samples(samples, 3,
-                                               torch.device('cpu'))
+    geometry = BatchGeometry.from_data_samples(samples, 3, torch.device('cpu'))
     pred = torch.eye(4, dtype=torch.float64).repeat(1, 2, 1, 1)
     pred.requires_grad_(True)
     free = geometry.with_predicted_pose(pred, warp_all_frames=True)
@@ -87,8 +86,10 @@ def test_bad_metainfo_raises_at_the_edge():
     device = torch.device('cpu')
     scaled = np.stack([forward(1.0), forward(2.0)])
     scaled[1, :3, :3] *= 2
-    with pytest.raises(ValueError, match='cur2prev of data sample 1: '
-                       'rotation part is not orthonormal'):
+    with pytest.raises(
+            ValueError,
+            match='cur2prev of data sample 1: '
+            'rotation part is not orthonormal'):
         BatchGeometry.from_data_samples(
             [sample(), sample(cur2prev=scaled)], 3, device)
     nan = np.stack([forward(1.0), forward(2.0)])
@@ -104,14 +105,15 @@ def test_bad_metainfo_raises_at_the_edge():
         BatchGeometry.from_data_samples([sample(cur2prev=np.eye(4))], 3,
                                         device)
     with pytest.raises(ValueError, match="no 'cur2prev'"):
-        BatchGeometry.from_data_samples(
-            [Det3DDataSample(metainfo=dict(cam2img=[CAM2IMG] * 2,
-                                           img_shape=(64, 160)))], 2, device)
+        BatchGeometry.from_data_samples([
+            Det3DDataSample(
+                metainfo=dict(cam2img=[CAM2IMG] * 2, img_shape=(64, 160)))
+        ], 2, device)
     with pytest.raises(ValueError, match='one 4x4 matrix per frame'):
         BatchGeometry.from_data_samples([sample(num_prev=1)], 3, device)
     with pytest.raises(ValueError, match='pose_valid must be'):
-        BatchGeometry.from_data_samples(
-            [sample(pose_valid=np.ones(3, bool))], 3, device)
+        BatchGeometry.from_data_samples([sample(pose_valid=np.ones(3, bool))],
+                                        3, device)
 
 
 def test_pose_is_optional_where_it_is_predicted():
@@ -141,12 +143,10 @@ def test_depth_bins_hand_the_same_values_to_every_part():
     coarse = bins.coarse_centers(dtype=torch.float64)
     fine = bins.fine_centers(dtype=torch.float64)
     assert (coarse[0].item(), coarse[-1].item()) == (2.0, 59.6)
-    torch.testing.assert_close(coarse.diff(),
-                               torch.full((71, ), 57.6 / 71,
-                                          dtype=torch.float64))
-    torch.testing.assert_close(fine.diff(),
-                               torch.full((287, ), 57.6 / 287,
-                                          dtype=torch.float64))
+    torch.testing.assert_close(
+        coarse.diff(), torch.full((71, ), 57.6 / 71, dtype=torch.float64))
+    torch.testing.assert_close(
+        fine.diff(), torch.full((287, ), 57.6 / 287, dtype=torch.float64))
     with pytest.raises(ValueError, match='num_fine_bins'):
         DepthBins(num_coarse_bins=72, num_fine_bins=64)
     with pytest.raises(ValueError, match='stride'):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-TINY_CONFIG = REPO / 'configs' / 'dfm' / 'dfm_tiny_synthetic.py'
+TINY_CONFIG = REPO / 'configs' / '_base_' / 'models' / 'dfm_tiny_synthetic.py'
 POSE_TXT = 'raw/2011_09_26_drive_0064_sync/pose.txt'
 #: random heads score ~0.01: keep a few boxes, so there is something to draw
 SOME_BOXES = [

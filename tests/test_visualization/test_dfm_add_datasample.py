@@ -10,8 +10,7 @@ from mmdet3d.structures import (CameraInstance3DBoxes, Det3DDataSample,
                                 points_cam2img)
 from mmengine.structures import InstanceData
 
-from dfm.datasets.transforms import (MIRROR_X, crop_matrix, flip_matrix,
-                                     lift_pixel_matrix)
+from dfm.geometry import MIRROR_X, crop_matrix, flip_matrix, lift_pixel_matrix
 from dfm.visualization import (DfMLocalVisualizer, class_palette,
                                original_image_projection)
 

@@ -9,7 +9,7 @@ from mmdet3d.structures import (CameraInstance3DBoxes, Det3DDataSample,
                                 points_cam2img)
 from mmengine.structures import InstanceData
 
-from dfm.datasets.transforms import crop_matrix
+from dfm.geometry import crop_matrix
 from dfm.visualization import (GT_RGB, NO_DATA_RGB, NO_WEIGHT_RGB,
                                DfMLocalVisualizer, class_palette, depth_to_rgb)
 

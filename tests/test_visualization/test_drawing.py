@@ -6,7 +6,7 @@ import pytest
 import torch
 from mmdet3d.structures import CameraInstance3DBoxes, points_cam2img
 
-from dfm.datasets.transforms import crop_matrix, resize_matrix
+from dfm.geometry import crop_matrix, resize_matrix
 from dfm.visualization import (BOX_EDGES, NO_DATA_RGB, NO_WEIGHT_RGB,
                                add_depth_legend, clip_segments, depth_to_rgb,
                                map_to_original_image, project_box_edges,

@@ -11,8 +11,7 @@ import torch
 from mmdet3d.structures import CameraInstance3DBoxes, Det3DDataSample
 from mmengine.structures import InstanceData
 
-from dfm.datasets.transforms import crop_matrix
-from dfm.geometry import project_points
+from dfm.geometry import crop_matrix, project_points
 from dfm.visualization import (GT_RGB, LIDAR_RGB, DfMLocalVisualizer,
                                PanelVideoWriter, add_depth_colorbar,
                                class_palette, colorbar_depths, compose_panel,

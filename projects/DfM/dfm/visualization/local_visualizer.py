@@ -34,7 +34,7 @@ from mmdet3d.visualization import Det3DLocalVisualizer
 from mmengine.dist import master_only
 from mmengine.structures import InstanceData
 
-from ..geometry import points_to_depth_map, unproject_pixels
+from ..geometry import lift_pixel_matrix, points_to_depth_map, unproject_pixels
 from .drawing import (BOX_EDGES, FOOTPRINT, FRONT_DIAGONALS,
                       add_depth_colorbar, add_error_colorbar, class_palette,
                       clip_segments, depth_to_rgb, dilate_sparse, error_to_rgb,
@@ -55,15 +55,6 @@ GT_RGB = (60, 220, 60)
 LIDAR_RGB = (90, 90, 110)
 #: Absolute depth errors are clipped here in the error picture (metres).
 DEFAULT_MAX_DEPTH_ERROR = 5.0
-
-
-def lift_pixel_matrix(mat: np.ndarray) -> np.ndarray:
-    """The ``(4, 4)`` lift of a ``(3, 3)`` pixel matrix, acting on the
-    homogeneous pixels ``(u*d, v*d, d, 1)`` of ``cam2img`` (conventions,
-    "Augmentation")."""
-    lifted = np.eye(4)
-    lifted[:3, :3] = np.asarray(mat, dtype=np.float64)
-    return lifted
 
 
 def _as_points(points: Optional[np.ndarray],

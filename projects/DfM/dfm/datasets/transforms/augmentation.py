@@ -30,18 +30,13 @@ import numpy as np
 from mmcv.transforms.utils import cache_randomness
 from mmdet3d.registry import TRANSFORMS
 
-from ...geometry.image_transform import (MIRROR_X, crop_matrix, flip_matrix,
-                                         lift_pixel_matrix, resize_matrix)
+from ...geometry.image_transform import crop_matrix, flip_matrix, resize_matrix
 from .frame_geometry import (MultiFrameTransform, apply_pixel_matrix,
                              drop_instances)
 
-# the pixel matrices stay importable from dfm.datasets.transforms (where
-# dfm.visualization and the tests of dfm.apis import them) until those import
-# them from dfm.geometry
 __all__ = [
-    'MIRROR_X', 'crop_matrix', 'flip_matrix', 'lift_pixel_matrix',
-    'resize_matrix', 'MultiFrameRandomFlip', 'MultiFrameRandomResize',
-    'MultiFrameBottomCrop', 'MultiFramePad'
+    'MultiFrameRandomFlip', 'MultiFrameRandomResize', 'MultiFrameBottomCrop',
+    'MultiFramePad'
 ]
 
 
