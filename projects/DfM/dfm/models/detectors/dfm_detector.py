@@ -27,7 +27,8 @@ from torch import Tensor
 from ...geometry.depth_bins import DepthBins
 from ...structures import BatchGeometry
 from ..activation_checkpoint import maybe_checkpoint
-from .part_configs import check_anchor_ranges, fill_cfg, prepare_part_cfgs
+from .checks import check_anchor_ranges, check_multi_frame_inputs
+from .part_configs import build_aux_2d_head, fill_cfg, prepare_part_cfgs
 
 
 @MODELS.register_module()
@@ -36,22 +37,17 @@ class DfMDetector(Base3DDetector):
 
     Args:
         backbone (dict): 2D backbone (e.g. ``DfMResNet``), run on all frames.
-        neck (dict): ``DfMFeatureNeck`` (``geo`` of all frames, ``sem`` and
-            ``sem_pyramid`` of the current ones).
-        aggregation (dict): ``DfMDualPathAggregation``; its ``stereo_path``
-            is dropped in ``mode='mono_only'``, its ``mono_path`` in
-            ``mode='stereo_only'``.
+        neck (dict): ``DfMFeatureNeck``.
+        aggregation (dict): ``DfMDualPathAggregation``.
         fusion (dict): ``MonoStereoFusion``; its ``mode`` (``'fused'``,
             ``'mono_only'``, ``'stereo_only'``) selects the paths built.
         depth_head (dict): ``DfMDepthHead`` with its ``loss_depth``.
         voxel_lifting (dict): ``StereoVolumeToVoxel`` (BEV-frame grid).
         voxel_to_bev (dict): ``VoxelToBEV`` (3D convs, height to channels).
         bev_backbone (dict): ``BEVHourglass``.
-        bbox_head (dict): ``DfMAnchor3DHead`` (``train_cfg`` / ``test_cfg``
-            are passed to it).
+        bbox_head (dict): ``DfMAnchor3DHead`` (gets train/test_cfg).
         depth_bins (dict, optional): :class:`~dfm.geometry.DepthBins`
-            fields (``min``, ``max``, ``num_coarse_bins``,
-            ``num_fine_bins``, ``stride``); default: the paper's.
+            fields; default: the paper's.
         cost_volume (dict, optional): ``TemporalCostVolume``; required
             unless ``mode='mono_only'`` (then not built).
         pose_head (dict, optional): ``PoseFreeHead`` (``'pose_free'`` or
@@ -133,17 +129,7 @@ class DfMDetector(Base3DDetector):
             fill_cfg(
                 dict(bbox_head, train_cfg=train_cfg, test_cfg=test_cfg),
                 dict(in_channels=self.bev_backbone.out_channels), 'bbox_head'))
-        self.aux_2d_head = None
-        if aux_2d_head is not None:
-            if self.neck.sem_pyramid is None:
-                raise ValueError('aux_2d_head needs the neck\'s semantic '
-                                 'pyramid (neck.pyramid_cfg must not be None)')
-            self.aux_2d_head = MODELS.build(aux_2d_head)
-            if not hasattr(self.aux_2d_head, 'gt_instances_2d'):
-                raise ValueError(
-                    'aux_2d_head must be a DfMATSSHead (its targets are the '
-                    'projected 3D boxes), got '
-                    f'{type(self.aux_2d_head).__name__}')
+        self.aux_2d_head = build_aux_2d_head(aux_2d_head, self.neck)
         self.pose_head = MODELS.build(
             pose_head) if pose_head is not None else None
         self.train_cfg = train_cfg
@@ -151,63 +137,41 @@ class DfMDetector(Base3DDetector):
         check_anchor_ranges(self.bbox_head.prior_generator.ranges,
                             self.voxel_lifting.point_cloud_range)
 
-    @property
-    def pose_free(self) -> bool:
-        """Whether the ego-motion is predicted without any given pose."""
-        return self.pose_head is not None and (self.pose_head.mode
-                                               == 'pose_free')
-
     def extract_feat(self, batch_inputs_dict: dict,
                      batch_data_samples: SampleList) -> Dict[str, object]:
         """Run the network up to the BEV features.
 
         Args:
             batch_inputs_dict (dict): ``imgs`` (B, N+1, 3, H, W), current
-                frame first (``Det3DDataPreprocessor`` output).
+                frame first (``Det3DDataPreprocessor`` output); optional
+                ``prev_frame_feats``: the preceding frames' ``frame_feats``
+                (``geo`` and ``last_stage``, (B, N, ...)), not recomputed.
             batch_data_samples (list[Det3DDataSample]): Per-sample metainfo.
 
         Returns:
             dict: ``bev`` (B, C_bev, ny, nx), ``depth_logits`` and
             ``depth_prob`` (B, D, h, w), ``fusion_weight`` (B, D, h, w) or
             None, ``p_mono`` / ``p_stereo`` (B, C_p, D, h, w) or None,
-            ``sem_pyramid`` or None, ``pose`` (the pose head's output)
-            or None, ``img_hw`` (H, W) of the batch and ``geometry``.
+            ``sem_pyramid`` or None, ``frame_feats`` (the current frame's
+            ``geo`` and ``last_stage``, (B, 1, ...), for the next step of a
+            video), ``pose`` or None, ``img_hw`` and ``geometry``.
         """
         imgs = batch_inputs_dict.get('imgs')
-        if not isinstance(imgs, Tensor) or imgs.dim() != 5:
-            raise ValueError(
-                'DfMDetector: inputs["imgs"] must be (B, N+1, 3, H, W) (the '
-                'current frame first), got '
-                f'{getattr(imgs, "shape", type(imgs).__name__)}')
-        batch, num_frames = imgs.shape[:2]
-        if self.with_stereo and num_frames < 2:
-            raise ValueError(
-                f'DfMDetector: mode {self.mode!r} needs the current and at '
-                f'least one preceding frame, got {num_frames} frame(s)')
-        if len(batch_data_samples) != batch:
-            raise ValueError(f'DfMDetector: {batch} images but '
-                             f'{len(batch_data_samples)} data samples')
-        used = num_frames if self.with_stereo else 1
+        check_multi_frame_inputs(imgs, len(batch_data_samples),
+                                 self.with_stereo, self.mode)
+        used = imgs.shape[1] if self.with_stereo else 1
         geometry = BatchGeometry.from_data_samples(
             batch_data_samples,
             used,
             imgs.device,
-            require_pose=not self.pose_free)
-        frames = imgs[:, :used].flatten(0, 1)  # (B * F, 3, H, W)
-        backbone_feats = self.backbone(frames)
+            require_pose=getattr(self.pose_head, 'mode', '') != 'pose_free')
+        feats = self._frame_feats(imgs[:, :used],
+                                  batch_inputs_dict.get('prev_frame_feats'))
+        geo = feats['geo']
         pose = None
         if self.pose_head is not None:
             pose, geometry = self.pose_head.predict_geometry(
-                backbone_feats[-1].unflatten(0, (batch, used)), geometry)
-        outputs = ['geo', 'sem']
-        if self.aux_2d_head is not None:
-            outputs.append('sem_pyramid')
-        current = None if used == 1 else torch.arange(
-            0, batch * used, used, device=imgs.device)
-        feats = self.neck([frames, *backbone_feats],
-                          outputs=outputs,
-                          semantic_index=current)
-        geo = feats['geo'].unflatten(0, (batch, used))
+                feats['last_stage'], geometry)
 
         stereo_in = None
         if self.with_stereo:
@@ -241,9 +205,37 @@ class DfMDetector(Base3DDetector):
             p_mono=p_mono,
             p_stereo=p_stereo,
             sem_pyramid=feats.get('sem_pyramid'),
+            frame_feats=dict(
+                geo=geo[:, :1], last_stage=feats['last_stage'][:, :1]),
             pose=pose,
             img_hw=tuple(imgs.shape[-2:]),
             geometry=geometry)
+
+    def _frame_feats(self,
+                     frames: Tensor,
+                     cached: Optional[dict] = None) -> Dict[str, Tensor]:
+        """``geo`` (B, F, C, h, w) and ``last_stage`` of every frame (B, F,
+        3, H, W), ``sem`` (and ``sem_pyramid``) of the current one; only the
+        current frames are computed with ``cached`` preceding ones."""
+        batch, run = frames.shape[0], 1 if cached is not None else \
+            frames.shape[1]
+        backbone_feats = self.backbone(frames[:, :run].flatten(0, 1))
+        feats = self.neck(
+            [frames[:, :run].flatten(0, 1), *backbone_feats],
+            outputs=['geo', 'sem'] +
+            (['sem_pyramid'] if self.aux_2d_head is not None else []),
+            semantic_index=None if run == 1 else torch.arange(
+                0, batch * run, run, device=frames.device))
+        feats['geo'] = feats['geo'].unflatten(0, (batch, run))
+        feats['last_stage'] = backbone_feats[-1].unflatten(0, (batch, run))
+        for key in ('geo', 'last_stage') if cached is not None else ():
+            if cached[key].shape[:2] != (batch, frames.shape[1] - 1):
+                raise ValueError(
+                    f'DfMDetector: prev_frame_feats[{key!r}] must be (B, '
+                    f'{frames.shape[1] - 1}, ...), got '
+                    f'{tuple(cached[key].shape)}')
+            feats[key] = torch.cat([feats[key], cached[key]], dim=1)
+        return feats
 
     def _lift(self, sem: Tensor, depth_prob: Tensor, p_geo: Tensor,
               cam2img: Tensor) -> Tensor:
@@ -258,10 +250,8 @@ class DfMDetector(Base3DDetector):
         """Losses of a batch.
 
         Returns:
-            dict: ``loss_depth``; the 3D head's ``loss_cls``, ``loss_bbox``,
-            ``loss_dir`` and ``loss_iou`` (lists over BEV levels); with the
-            auxiliary head ``loss_cls_2d``, ``loss_bbox_2d`` and
-            ``loss_centerness_2d``; with a pose head its losses.
+            dict: ``loss_depth``, the 3D head's losses (lists over levels),
+            the auxiliary head's (``*_2d``) and the pose head's.
         """
         feats = self.extract_feat(batch_inputs_dict, batch_data_samples)
         losses = dict(
@@ -290,9 +280,14 @@ class DfMDetector(Base3DDetector):
             feats['pose'], feats['geometry'], imgs, depth,
             (self.data_preprocessor.mean, self.data_preprocessor.std))
 
-    def predict(self, batch_inputs_dict: dict, batch_data_samples: SampleList,
+    def predict(self,
+                batch_inputs_dict: dict,
+                batch_data_samples: SampleList,
+                keep_frame_feats: bool = False,
                 **kwargs) -> SampleList:
-        """Detections and depth of a batch.
+        """Detections and depth of a batch (with ``keep_frame_feats``, each
+        sample also keeps its ``frame_feats`` for the next step of a video,
+        see :meth:`extract_feat`).
 
         Returns:
             list[Det3DDataSample]: The samples with ``pred_instances_3d``
@@ -317,6 +312,11 @@ class DfMDetector(Base3DDetector):
             sample.pred_depth_map = depth[i, :height, :width]
             if feats['pose'] is not None:
                 sample.pred_cur2prev = geometry.warp_cur2prev[i]
+            if keep_frame_feats:
+                sample.frame_feats = {
+                    k: v[i:i + 1]
+                    for k, v in feats['frame_feats'].items()
+                }
             if weight_map is not None:
                 sample.pred_fusion_weight = weight_map[
                     i, :-(-height // stride), :-(-width // stride)]

@@ -2,9 +2,11 @@
 settings: one depth discretization (``DepthBins``), the fusion mode (which
 aggregation paths exist), activation checkpointing, and the channel counts
 one part feeds the next."""
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional
 
 import numpy as np
+from mmdet3d.registry import MODELS
+from torch import nn
 
 from ...geometry.depth_bins import DepthBins
 
@@ -88,14 +90,22 @@ def prepare_part_cfgs(cfgs: Dict[str, Optional[dict]], bins: DepthBins,
     return out
 
 
-def check_anchor_ranges(anchor_ranges: Sequence[Sequence[float]],
-                        point_cloud_range: Sequence[float]) -> None:
-    """Raise ``ValueError`` unless every anchor range spans the voxel grid
-    in x and y (anchors on the BEV cell centres)."""
-    for anchor_range in anchor_ranges:
-        if not np.allclose([anchor_range[i] for i in (0, 1, 3, 4)],
-                           [point_cloud_range[i] for i in (0, 1, 3, 4)]):
-            raise ValueError(
-                f'DfMDetector: anchor range {anchor_range} must span the '
-                f'voxel grid {point_cloud_range} in x and y (anchors on the '
-                'BEV cell centres)')
+def build_aux_2d_head(cfg: Optional[dict],
+                      neck: nn.Module) -> Optional[nn.Module]:
+    """The auxiliary 2D head (None without a config).
+
+    Raises:
+        ValueError: The neck builds no semantic pyramid, or the head is not
+            a ``DfMATSSHead`` (whose targets are the projected 3D boxes).
+    """
+    if cfg is None:
+        return None
+    if neck.sem_pyramid is None:
+        raise ValueError('aux_2d_head needs the neck\'s semantic pyramid '
+                         '(neck.pyramid_cfg must not be None)')
+    head = MODELS.build(cfg)
+    if not hasattr(head, 'gt_instances_2d'):
+        raise ValueError('aux_2d_head must be a DfMATSSHead (its targets are '
+                         'the projected 3D boxes), got '
+                         f'{type(head).__name__}')
+    return head
