@@ -17,3 +17,12 @@ def autocast_disabled(device: torch.device):
     """
     with torch.autocast(device_type=device.type, enabled=False):
         yield
+
+
+def at_least_float32(tensor: torch.Tensor) -> torch.Tensor:
+    """``tensor`` in float32 when it is in a lower precision (float16,
+    bfloat16), else unchanged (float32 stays, float64 is kept for exact
+    checks)."""
+    if tensor.dtype in (torch.float16, torch.bfloat16):
+        return tensor.float()
+    return tensor

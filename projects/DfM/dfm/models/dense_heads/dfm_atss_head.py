@@ -14,7 +14,7 @@ from torch import Tensor
 
 from ...geometry.box_frames import boxes_3d_to_2d
 from ...structures import camera_gt_instances
-from ..precision import autocast_disabled
+from ..precision import at_least_float32, autocast_disabled
 
 
 @MODELS.register_module()
@@ -71,7 +71,7 @@ class DfMATSSHead(ATSSHead):
         """
         metas = [sample.metainfo for sample in batch_data_samples]
         # box regression, GIoU and focal losses in float32 under autocast
-        outs = [[level.float() for level in out] for out in self(x)]
+        outs = [[at_least_float32(level) for level in out] for out in self(x)]
         with autocast_disabled(x[0].device):
             return self.loss_by_feat(
                 *outs, self.gt_instances_2d(batch_data_samples, x[0].device),

@@ -33,7 +33,7 @@ from torch import Tensor, nn
 from dfm.geometry.depth_bins import depth_bin_centers
 from dfm.structures import stack_pixel_maps
 from ..activation_checkpoint import maybe_checkpoint
-from ..precision import autocast_disabled
+from ..precision import at_least_float32, autocast_disabled
 
 
 def interpolate_depth_bins(volume: Tensor, num_bins: int) -> Tensor:
@@ -233,7 +233,7 @@ class DfMDepthHead(BaseModule):
         """Softmax over the coarse bins: ``(B, D_c, h, w)``, float32 (also
         under mixed precision)."""
         with autocast_disabled(coarse_logits.device):
-            return coarse_logits.float().softmax(dim=1)
+            return at_least_float32(coarse_logits).softmax(dim=1)
 
     def out_size(self, img_size: Sequence[int]) -> Tuple[int, int]:
         """``(H_o, W_o) = ceil(img_size / out_stride)``."""
@@ -287,7 +287,7 @@ class DfMDepthHead(BaseModule):
         """
         with autocast_disabled(coarse_logits.device):
             depth = self.expected_depth(
-                self.fine_logits(coarse_logits.float(), img_size))
+                self.fine_logits(at_least_float32(coarse_logits), img_size))
         img_h, img_w = int(img_size[0]), int(img_size[1])
         return resample_feature_map(
             depth.unsqueeze(1), (img_h, img_w), self.out_stride, 1).squeeze(1)
@@ -345,7 +345,8 @@ class DfMDepthHead(BaseModule):
     def _fine_loss(self, coarse_logits: Tensor, depth_map: Tensor,
                    fg_mask: Optional[Tensor]) -> Tensor:
         with autocast_disabled(coarse_logits.device):
-            fine = self.fine_logits(coarse_logits.float(),
-                                    (depth_map.shape[-2] * self.out_stride,
-                                     depth_map.shape[-1] * self.out_stride))
+            fine = self.fine_logits(
+                at_least_float32(coarse_logits),
+                (depth_map.shape[-2] * self.out_stride,
+                 depth_map.shape[-1] * self.out_stride))
             return self.loss_depth(fine, depth_map, fg_mask)

@@ -49,7 +49,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ...geometry import pixel_transform, warp_grid
-from ..precision import autocast_disabled
+from ..precision import at_least_float32, autocast_disabled
 
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
@@ -382,8 +382,8 @@ def photometric_losses(
     warp_depth = depth.detach() if cfg['detach_depth'] else depth
     # image synthesis and SSIM in float32 under mixed precision
     with autocast_disabled(imgs.device):
-        imgs, depth, warp_depth = imgs.float(), depth.float(), \
-            warp_depth.float()
+        imgs, depth, warp_depth = (
+            at_least_float32(t) for t in (imgs, depth, warp_depth))
         loss, _ = photometric_loss(
             imgs[:, 0],
             imgs[:, 1:],
