@@ -60,9 +60,8 @@ import torch
 from mmengine.config import Config, DictAction
 from tqdm import tqdm
 
-from dfm.apis import (DfMInferencer, read_cam2img, read_pose_file,
-                      select_cur2prev)
-from dfm.apis.inferencer import check_image_file
+from dfm.apis import (DfMInferencer, check_image_file, read_cam2img,
+                      read_pose_file, select_cur2prev)
 from dfm.datasets.converters.kitti_io import (read_calib, read_label,
                                               read_velodyne)
 from dfm.visualization import PanelVideoWriter

@@ -53,10 +53,16 @@ also holds the matching and the depth error
 The ``.txt`` and ``.json`` hold every detection the model returns (its
 ``test_cfg.score_thr`` and NMS apply); ``pred_score_thr`` only selects the
 boxes drawn.
+
+Sequences (``feature_cache=True``): an input whose ``prev_imgs`` are files
+that earlier inputs had as their ``img`` (a video's frame ``i`` with frame
+``i - 1``) gets their cached backbone + neck features
+(:class:`~dfm.apis.feature_cache.FrameFeatureCache`), so each frame goes
+through the backbone once; the outputs are those of the uncached path.
 """
 import inspect
-import logging
 import os.path as osp
+import time
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Union
 
@@ -65,34 +71,24 @@ import mmcv
 import mmengine
 import numpy as np
 import torch
-from mmcv.transforms import BaseTransform
-from mmdet3d.registry import INFERENCERS, MODELS, TRANSFORMS
+from mmdet3d.registry import INFERENCERS
 from mmdet3d.structures import CameraInstance3DBoxes
 from mmengine.dataset import Compose, pseudo_collate
 from mmengine.infer.infer import BaseInferencer, ModelType
 from mmengine.logging import print_log
 from mmengine.model.utils import revert_sync_batchnorm
 from mmengine.registry import init_default_scope
-from mmengine.runner.checkpoint import _load_checkpoint
 from mmengine.visualization import Visualizer
 from rich.progress import track
 
 from ..datasets.transforms import PackDfMInputs
 from ..visualization import DfMLocalVisualizer
-from .inputs import as_cam2img, as_cur2prev
+from .checkpoint import build_inference_model
+from .feature_cache import FrameFeatureCache
+from .loading import load_image, pipeline_geometry
+from .normalize import normalize_inputs
 from .outputs import evaluation_to_dict, kitti_result_lines, prediction_to_dict
 
-#: Test-pipeline transforms kept (the image geometry the model was trained
-#: with); their randomness is checked.
-GEOMETRY_TRANSFORMS = ('MultiFrameRandomResize', 'MultiFrameBottomCrop',
-                       'MultiFramePad')
-#: Test-pipeline transforms replaced or removed: the loading of the frames,
-#: LiDAR and annotations (and LiDAR-derived maps), and the packing.
-LOADING_TRANSFORMS = ('LoadMultiFrameImages', 'LoadPointsFromFile',
-                      'LoadAnnotations3D', 'KeyMapper', 'PointsToDepthMap',
-                      'PackDfMInputs')
-#: Geometry of configs without a test pipeline.
-DEFAULT_GEOMETRY = (dict(type='MultiFramePad', size_divisor=32), )
 #: Metainfo packed for inference: PackDfMInputs' keys, the output name and
 #: the intrinsics of the original (not augmented) frames.
 INFER_META_KEYS = tuple(
@@ -103,236 +99,6 @@ INFER_META_KEYS = tuple(
 #: JPEG quality.
 PANEL_TILE_WIDTH = 640
 PANEL_JPEG_QUALITY = 90
-#: How far outside the image the principal point may lie before it is
-#: reported as suspicious (fraction of the image size).
-PRINCIPAL_POINT_MARGIN = 0.25
-
-InputType = Union[str, np.ndarray]
-
-
-def check_image_file(path: Union[str, Path], what: str) -> None:
-    """Fail early, in one line, on an image path that cannot be an image.
-
-    Args:
-        path (str | Path): The image file.
-        what (str): Which image it is, for the message (e.g. ``'current'``).
-
-    Raises:
-        FileNotFoundError: ``path`` is not a file.
-        ValueError: the file is empty (``mmcv.imread`` would raise a
-            ``cv2.error`` deep inside OpenCV instead).
-    """
-    if not osp.isfile(path):
-        raise FileNotFoundError(f'{what} image not found: {path}')
-    if osp.getsize(path) == 0:
-        raise ValueError(f'{what} image {path} is empty (0 bytes); expected '
-                         'a PNG or JPEG file')
-
-
-def _load_image(image: InputType, what: str) -> np.ndarray:
-    if isinstance(image, (str, Path)):
-        path = str(image)
-        check_image_file(path, what)
-        try:
-            array = mmcv.imread(path, flag='color')
-        except cv2.error:
-            array = None
-        if array is None:
-            raise ValueError(f'{what} image {path} could not be decoded; '
-                             'expected a PNG or JPEG file')
-        return array
-    if not isinstance(image, np.ndarray) or image.ndim != 3 or \
-            image.shape[2] != 3:
-        raise ValueError(f'{what} image: expected a file path or an (H, W, 3)'
-                         ' BGR array, got '
-                         f'{getattr(image, "shape", type(image).__name__)}')
-    return image
-
-
-def _describe(image: InputType) -> str:
-    return str(image) if isinstance(image, (str, Path)) else 'array'
-
-
-def check_principal_point(cam2img: np.ndarray, img_hw: tuple,
-                          name: str) -> None:
-    """Warn when the principal point lies far outside the image (the
-    intrinsics are likely those of another image size)."""
-    height, width = img_hw
-    cx, cy = cam2img[0, 2] / cam2img[2, 2], cam2img[1, 2] / cam2img[2, 2]
-    margin_x = PRINCIPAL_POINT_MARGIN * width
-    margin_y = PRINCIPAL_POINT_MARGIN * height
-    if not (-margin_x <= cx <= width + margin_x
-            and -margin_y <= cy <= height + margin_y):
-        print_log(
-            f'{name}: principal point ({cx:.1f}, {cy:.1f}) lies far outside '
-            f'the {width}x{height} image: are the intrinsics those of this '
-            'image size?',
-            logger='current',
-            level=logging.WARNING)
-
-
-@TRANSFORMS.register_module()
-class DfMInferencerLoader(BaseTransform):
-    """Load a normalized ``DfMInferencer`` input into the multi-frame
-    results keys of ``projects/DfM/docs/conventions.md``.
-
-    Required keys: ``img`` and ``prev_imgs`` (paths or ``(H, W, 3)`` BGR
-    arrays), ``cam2img`` (N + 1 ``(4, 4)``), ``cur2prev`` ``(N, 4, 4)``,
-    ``pose_valid`` ``(N,)``, ``static_camera``, ``frame_offsets``,
-    ``sample_name``.
-
-    Added keys: ``img`` (list of N + 1 arrays, current first), ``img_path``
-    and ``prev_img_paths`` (for file inputs), ``img_shape``, ``ori_shape``,
-    ``img_aug_mat`` (identities), ``flip`` (False) and ``ori_cam2img`` (the
-    intrinsics before the augmentation transforms).
-    """
-
-    def transform(self, results: dict) -> dict:
-        """Load the frames.
-
-        Raises:
-            FileNotFoundError: an image file does not exist.
-            ValueError: an image cannot be decoded, is not 3-channel, or its
-                size differs from the current image's (both named).
-        """
-        current = _load_image(results['img'], 'current')
-        frames = [current]
-        for i, prev in enumerate(results['prev_imgs']):
-            image = _load_image(prev, f'preceding frame {i}')
-            if image.shape[:2] != current.shape[:2]:
-                raise ValueError(
-                    f'preceding frame {i} ({_describe(prev)}) has size '
-                    f'{image.shape[:2]} (H, W), but the current image '
-                    f'({_describe(results["img"])}) has {current.shape[:2]}:'
-                    ' all frames must come from one camera at one '
-                    'resolution')
-            frames.append(image)
-        check_principal_point(results['cam2img'][0], current.shape[:2],
-                              f'{results["sample_name"]}: cam2img')
-        out = dict(
-            img=frames,
-            img_shape=current.shape[:2],
-            ori_shape=current.shape[:2],
-            img_aug_mat=[np.eye(3) for _ in frames],
-            flip=False,
-            cam2img=[
-                np.array(m, dtype=np.float64) for m in results['cam2img']
-            ],
-            ori_cam2img=[
-                np.array(m, dtype=np.float64) for m in results['cam2img']
-            ],
-            cur2prev=np.array(results['cur2prev'], dtype=np.float64),
-            pose_valid=np.array(results['pose_valid'], dtype=bool),
-            static_camera=bool(results['static_camera']),
-            frame_offsets=list(results['frame_offsets']),
-            sample_name=results['sample_name'])
-        if isinstance(results['img'], (str, Path)):
-            out['img_path'] = str(results['img'])
-        if all(isinstance(p, (str, Path)) for p in results['prev_imgs']):
-            out['prev_img_paths'] = [str(p) for p in results['prev_imgs']]
-        return out
-
-
-def _find_pipeline(dataset_cfg) -> Optional[list]:
-    """The pipeline of a dataset config, through dataset wrappers."""
-    while dataset_cfg is not None:
-        if 'pipeline' in dataset_cfg:
-            return list(dataset_cfg['pipeline'])
-        dataset_cfg = dataset_cfg.get('dataset')
-    return None
-
-
-def pipeline_geometry(cfg: mmengine.Config) -> List[dict]:
-    """The image-geometry transforms of a config's test pipeline.
-
-    Returns:
-        The kept transform configs (see :data:`GEOMETRY_TRANSFORMS`), or
-        :data:`DEFAULT_GEOMETRY` when the config has no test pipeline.
-
-    Raises:
-        ValueError: the pipeline has a transform the inferencer cannot run
-            on raw frames, or a random geometric transform (inference must
-            be deterministic and in the input's own camera frame).
-    """
-    dataloader = cfg.get('test_dataloader')
-    pipeline = None if dataloader is None else _find_pipeline(
-        dataloader.get('dataset'))
-    if pipeline is None:
-        return [dict(t) for t in DEFAULT_GEOMETRY]
-    kept = []
-    for transform in pipeline:
-        kind = transform['type']
-        if kind in LOADING_TRANSFORMS:
-            continue
-        if kind == 'MultiFrameRandomFlip' and transform.get('prob', 0.5) == 0:
-            continue
-        if kind == 'MultiFrameRandomResize':
-            low, high = transform.get('scale_range', (0.95, 1.05))
-            if low != high:
-                raise ValueError(
-                    'test pipeline: MultiFrameRandomResize with scale_range '
-                    f'({low}, {high}) is random; inference needs a fixed '
-                    'scale (low == high)')
-        if kind not in GEOMETRY_TRANSFORMS:
-            raise ValueError(
-                f'test pipeline: {kind} cannot run in DfMInferencer (it keeps'
-                f' {", ".join(GEOMETRY_TRANSFORMS)} and replaces '
-                f'{", ".join(LOADING_TRANSFORMS)})')
-        kept.append(dict(transform))
-    return kept
-
-
-def load_fitting_checkpoint(model: torch.nn.Module, path: str) -> dict:
-    """Load a checkpoint whose state dict must fit ``model`` exactly.
-
-    Args:
-        model: the model built from the config.
-        path: checkpoint file (mmengine's, or a bare state dict).
-
-    Returns:
-        The loaded checkpoint dict.
-
-    Raises:
-        FileNotFoundError: the file does not exist.
-        ValueError: it cannot be read, or its parameters do not fit the
-            model (missing or unexpected keys, or shape mismatches; a few
-            are named).
-    """
-    if not osp.isfile(path):
-        raise FileNotFoundError(f'checkpoint not found: {path}')
-    try:
-        checkpoint = _load_checkpoint(path, map_location='cpu')
-    except Exception as err:  # torch/pickle raise many types
-        raise ValueError(f'checkpoint {path} could not be read: '
-                         f'{type(err).__name__}: {err}') from None
-    if not isinstance(checkpoint, dict):
-        raise ValueError(f'checkpoint {path}: expected a dict, got '
-                         f'{type(checkpoint).__name__}')
-    state = checkpoint.get('state_dict', checkpoint)
-    state = {
-        k[len('module.'):] if k.startswith('module.') else k: v
-        for k, v in state.items()
-    }
-    own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    mismatched = [
-        f'{k} (checkpoint {tuple(state[k].shape)}, model '
-        f'{tuple(own[k].shape)})' for k in own
-        if k in state and tuple(state[k].shape) != tuple(own[k].shape)
-    ]
-    problems = []
-    for what, keys in (('missing from the checkpoint',
-                        missing), ('unexpected in the checkpoint', unexpected),
-                       ('with mismatched shapes', mismatched)):
-        if keys:
-            problems.append(f'{len(keys)} key(s) {what}, e.g. '
-                            f'{", ".join(keys[:3])}')
-    if problems:
-        raise ValueError(f'checkpoint {path} does not fit the model of the '
-                         f'config: {"; ".join(problems)}')
-    model.load_state_dict(state, strict=True)
-    return checkpoint
 
 
 @INFERENCERS.register_module(name='det3d-dfm')
@@ -350,6 +116,20 @@ class DfMInferencer(BaseInferencer):
         show_progress (bool): A progress bar over the batches.
         panel_tile_width (int): Width (pixels) of the image tiles of the
             per-frame panels (their size).
+        feature_cache (bool | int): Reuse the backbone + neck features of
+            earlier inputs' images for the preceding frames of later ones
+            (sequences; module docstring). An int: the largest preceding
+            frame offset of the sequence (the frames kept; True keeps 1);
+            either way the cache grows to the largest ``frame_offsets`` of
+            the inputs seen, times the batch size. No effect on
+            ``'mono_only'`` models (they read the current frame only).
+            Defaults to False.
+
+    Attributes:
+        feature_cache (FrameFeatureCache | None): The cache, when on.
+        forward_times (list[float]): Seconds of each batch's forward pass
+            (data preprocessor, network, the detector's post-processing;
+            CUDA synchronized), in call order.
     """
 
     preprocess_kwargs: set = set()
@@ -368,7 +148,8 @@ class DfMInferencer(BaseInferencer):
                  device: Optional[str] = None,
                  scope: str = 'mmdet3d',
                  show_progress: bool = False,
-                 panel_tile_width: int = PANEL_TILE_WIDTH) -> None:
+                 panel_tile_width: int = PANEL_TILE_WIDTH,
+                 feature_cache: Union[bool, int] = False) -> None:
         if model is None:
             raise ValueError('DfMInferencer needs the config (model=...): '
                              'the test geometry and the class names come '
@@ -383,6 +164,10 @@ class DfMInferencer(BaseInferencer):
             scope=scope,
             show_progress=show_progress)
         self.model = revert_sync_batchnorm(self.model)
+        self.feature_cache = FrameFeatureCache(int(feature_cache)) if (
+            feature_cache and getattr(self.model, 'with_stereo', True)) \
+            else None
+        self.forward_times: List[float] = []
 
     # -- model, pipeline, visualizer -------------------------------------
 
@@ -390,36 +175,7 @@ class DfMInferencer(BaseInferencer):
                     cfg: mmengine.Config,
                     weights: Optional[str],
                     device: str = 'cpu') -> torch.nn.Module:
-        model = MODELS.build(cfg.model)
-        meta = {}
-        if weights is None:
-            print_log(
-                'DfMInferencer: no checkpoint given, the model runs with '
-                'randomly initialized weights',
-                logger='current',
-                level=logging.WARNING)
-            model.init_weights()
-        else:
-            meta = load_fitting_checkpoint(model, weights).get('meta', {})
-        classes = (meta.get('dataset_meta') or {}).get('classes')
-        if classes is None:
-            classes = cfg.get('class_names')
-        if classes is None:
-            dataloader = cfg.get('test_dataloader') or {}
-            classes = ((dataloader.get('dataset') or {}).get('metainfo')
-                       or {}).get('classes')
-        num_classes = model.bbox_head.num_classes
-        if classes is None or len(classes) != num_classes:
-            raise ValueError(
-                f'DfMInferencer: the model predicts {num_classes} classes; '
-                'their names must come from the checkpoint meta '
-                '(dataset_meta.classes) or the config (class_names), got '
-                f'{classes}')
-        model.dataset_meta = dict(classes=list(classes))
-        model.cfg = cfg
-        model.to(device)
-        model.eval()
-        return model
+        return build_inference_model(cfg, weights, device)
 
     def _init_collate(self, cfg: mmengine.Config) -> Callable:
         # the multi-frame samples are collated as the DfM dataloaders do
@@ -464,133 +220,8 @@ class DfMInferencer(BaseInferencer):
             ValueError: a field is missing or malformed: bad calibration,
                 bad or missing pose, or inconsistent frame counts.
         """
-        if isinstance(inputs, dict):
-            inputs = [inputs]
-        if not isinstance(inputs, (list, tuple)) or not all(
-                isinstance(x, dict) for x in inputs):
-            raise ValueError('DfMInferencer: inputs must be a dict or a list '
-                             'of dicts (img, prev_imgs, cam2img, cur2prev, '
-                             '...)')
-        return [
-            self._normalize(item, self.num_predicted_frames + i)
-            for i, item in enumerate(inputs)
-        ]
-
-    def _normalize(self, item: dict, index: int) -> dict:
-        known = {
-            'img', 'prev_imgs', 'cam2img', 'cur2prev', 'frame_offsets', 'name',
-            'gt_bboxes_3d', 'lidar_points', 'lidar2cam'
-        }
-        unknown = set(item) - known
-        if unknown:
-            raise ValueError(f'input {index}: unknown field(s) '
-                             f'{sorted(unknown)}; expected {sorted(known)}')
-        for key in ('img', 'cam2img'):
-            if item.get(key) is None:
-                raise ValueError(f'input {index}: {key!r} is required')
-        img = item['img']
-        prev_imgs = item.get('prev_imgs')
-        if prev_imgs is None:
-            prev_imgs = []
-        elif isinstance(prev_imgs, (str, Path, np.ndarray)):
-            prev_imgs = [prev_imgs]
-        prev_imgs = list(prev_imgs)
-        static = len(prev_imgs) == 0
-        cur2prev = item.get('cur2prev')
-        if static:
-            if cur2prev is not None:
-                raise ValueError(f'input {index}: cur2prev given without a '
-                                 'preceding image')
-            print_log(
-                f'input {index}: no preceding image, the current image '
-                'stands in with the identity motion (static camera)',
-                logger='current',
-                level=logging.WARNING)
-            prev_imgs = [img]
-            cur2prev = np.eye(4)[None]
-            pose_valid = np.ones(1, dtype=bool)
-            offsets = [0]
-        else:
-            num_prev = len(prev_imgs)
-            offsets = list(item.get('frame_offsets') or range(1, num_prev + 1))
-            if len(offsets) != num_prev:
-                raise ValueError(f'input {index}: {len(offsets)} '
-                                 f'frame_offsets for {num_prev} preceding '
-                                 'image(s)')
-            if cur2prev is None:
-                if self.pose_required:
-                    raise ValueError(
-                        f'input {index}: cur2prev (the ego-motion from the '
-                        'current to each preceding camera) is required: the '
-                        'model of this config warps the preceding frames '
-                        'with it; give the pose, or use a pose-free config')
-                cur2prev = np.tile(np.eye(4), (num_prev, 1, 1))
-                pose_valid = np.zeros(num_prev, dtype=bool)
-            else:
-                cur2prev = as_cur2prev(cur2prev, num_prev,
-                                       f'input {index}: cur2prev')
-                pose_valid = np.ones(num_prev, dtype=bool)
-        cam2img = self._cam2img_list(item['cam2img'],
-                                     len(prev_imgs) + 1, index)
-        name = item.get('name')
-        if name is None:
-            name = (
-                Path(img).stem if isinstance(img,
-                                             (str, Path)) else f'{index:06d}')
-        gt = item.get('gt_bboxes_3d')
-        if gt is not None and not isinstance(gt, CameraInstance3DBoxes):
-            array = np.asarray(gt, dtype=np.float32)
-            if array.ndim != 2 or array.shape[1] != 7:
-                raise ValueError(f'input {index}: gt_bboxes_3d must be '
-                                 'CameraInstance3DBoxes or (M, 7), got shape'
-                                 f' {array.shape}')
-            gt = CameraInstance3DBoxes(array)
-        return dict(
-            lidar_points_cam=self._lidar_points_cam(item, index),
-            img=img,
-            prev_imgs=prev_imgs,
-            cam2img=cam2img,
-            cur2prev=cur2prev,
-            pose_valid=pose_valid,
-            static_camera=static,
-            frame_offsets=offsets,
-            sample_name=str(name),
-            gt_bboxes_3d=gt)
-
-    @staticmethod
-    def _lidar_points_cam(item: dict, index: int) -> Optional[np.ndarray]:
-        """``(P, 3)`` camera-frame LiDAR points of an input, or None."""
-        points, lidar2cam = item.get('lidar_points'), item.get('lidar2cam')
-        if points is None and lidar2cam is None:
-            return None
-        if points is None or lidar2cam is None:
-            raise ValueError(f'input {index}: lidar_points and lidar2cam go '
-                             'together (the points are drawn in the camera '
-                             'frame)')
-        points = np.asarray(points, dtype=np.float64)
-        if points.ndim != 2 or points.shape[1] < 3:
-            raise ValueError(f'input {index}: lidar_points: expected (P, 3+),'
-                             f' got shape {points.shape}')
-        lidar2cam = np.asarray(lidar2cam, dtype=np.float64)
-        if lidar2cam.shape != (4, 4) or not np.isfinite(lidar2cam).all():
-            raise ValueError(f'input {index}: lidar2cam: expected a finite '
-                             f'(4, 4) matrix, got shape {lidar2cam.shape}')
-        xyz = points[np.isfinite(points[:, :3]).all(axis=1), :3]
-        return xyz @ lidar2cam[:3, :3].T + lidar2cam[:3, 3]
-
-    @staticmethod
-    def _cam2img_list(value, num_frames: int, index: int) -> List[np.ndarray]:
-        array = np.asarray(
-            value, dtype=np.float64) if not isinstance(
-                value, np.ndarray) else value.astype(np.float64)
-        name = f'input {index}: cam2img'
-        if array.ndim == 2:
-            return [as_cam2img(array, name)] * num_frames
-        if array.ndim != 3 or len(array) != num_frames:
-            raise ValueError(f'{name}: expected one camera matrix or '
-                             f'{num_frames} (one per frame), got shape '
-                             f'{array.shape}')
-        return [as_cam2img(m, f'{name}[{i}]') for i, m in enumerate(array)]
+        return normalize_inputs(inputs, self.num_predicted_frames,
+                                self.pose_required)
 
     # -- run ----------------------------------------------------------------
 
@@ -624,10 +255,15 @@ class DfMInferencer(BaseInferencer):
         _, _, visualize_kwargs, postprocess_kwargs = self._dispatch_kwargs(
             **kwargs)
         ori_inputs = self._inputs_to_list(inputs)
+        if self.feature_cache is not None:
+            for item in ori_inputs:
+                self.feature_cache.reserve(item['frame_offsets'], batch_size)
         chunks = list(self._get_chunk_data(ori_inputs, batch_size))
         results = dict(predictions=[], visualization=[])
         for chunk in (track(chunks, description='Inference')
                       if self.show_progress else chunks):
+            keys = None if self.feature_cache is None else \
+                self.feature_cache.batch_keys(chunk)
             data = self.collate_fn([
                 self.pipeline({
                     k: v
@@ -635,7 +271,7 @@ class DfMInferencer(BaseInferencer):
                     if k not in ('gt_bboxes_3d', 'lidar_points_cam')
                 }) for item in chunk
             ])
-            preds = self.forward(data)
+            preds = self._timed_forward(data, keys)
             visualization = self.visualize(chunk, preds, **visualize_kwargs)
             evaluations = [
                 self._evaluate(item, pred) for item, pred in zip(chunk, preds)
@@ -651,6 +287,36 @@ class DfMInferencer(BaseInferencer):
                 results['visualization'].extend(out['visualization'])
         self.num_predicted_frames += len(ori_inputs)
         return results
+
+    def _timed_forward(self, data: dict, keys: Optional[dict]) -> list:
+        """:meth:`forward`, or the cached forward with ``keys``; its time is
+        appended to ``forward_times``."""
+        start = time.perf_counter()
+        preds = self.forward(data) if keys is None else \
+            self._forward_cached(data, keys)
+        if self.model.data_preprocessor.device.type == 'cuda':
+            torch.cuda.synchronize(self.model.data_preprocessor.device)
+        self.forward_times.append(time.perf_counter() - start)
+        return preds
+
+    @torch.no_grad()
+    def _forward_cached(self, data: dict, keys: dict) -> list:
+        """``model.test_step`` with the cached preceding-frame features
+        (when every sample has all its preceding images in the cache); the
+        current frames' features are cached and removed from the returned
+        samples (the outputs are those of :meth:`forward`)."""
+        data = self.model.data_preprocessor(data, False)
+        inputs = data['inputs']
+        input_hw = tuple(inputs['imgs'].shape[-2:])
+        cached = self.feature_cache.lookup(keys['prev'], input_hw)
+        if cached is not None:
+            inputs = dict(inputs, prev_frame_feats=cached)
+        preds = self.model.predict(
+            inputs, data['data_samples'], keep_frame_feats=True)
+        for key, pred in zip(keys['img'], preds):
+            self.feature_cache.store(key, pred.frame_feats, input_hw)
+            del pred.frame_feats
+        return preds
 
     def _evaluate(self, item: dict, pred) -> Optional[dict]:
         """The JSON fields of ``DfMLocalVisualizer.evaluate`` (all
@@ -688,7 +354,7 @@ class DfMInferencer(BaseInferencer):
             return None
         drawn = []
         for item, pred in zip(inputs, preds):
-            image = _load_image(item['img'], 'current')[..., ::-1]
+            image = load_image(item['img'], 'current')[..., ::-1]
             cam2img = np.asarray(pred.metainfo['ori_cam2img'][0])
             pictures = self.visualizer.render(
                 image,
