@@ -12,6 +12,13 @@ the current image stands in with the identity motion)::
 
     python tools/demo.py FRAMES_DIR --cam2img CALIB --pose pose.txt ...
 
+A folder runs with the feature cache (``DfMInferencer(feature_cache=...)``):
+each frame's backbone + neck features are computed once and reused as the
+next frames' preceding features (same outputs; ``--no-feature-cache`` turns
+it off). The time per frame is printed at the end: the mean over the frames
+after the first (which fills the cache), of the whole step (inference,
+pictures, files) and of the model forward alone.
+
 CALIB: a KITTI calibration file (its ``P2``, or ``--calib-key``), or a JSON /
 text file with a 3x3 ``K``, 3x4 ``P`` or 4x4 matrix.
 
@@ -52,7 +59,9 @@ KITTI calibration file as CALIB, for ``R0_rect @ Tr_velo_to_cam``)::
         --lidar velodyne/000008.bin --pose ... --config CFG --out-dir OUT
 """
 import argparse
+import statistics
 import sys
+import time
 from pathlib import Path
 from typing import List, Optional
 
@@ -124,6 +133,11 @@ def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
         type=float,
         default=10.0,
         help='frames per second of the video of a folder')
+    parser.add_argument(
+        '--no-feature-cache',
+        action='store_true',
+        help='folder: run the backbone on the preceding frames again instead '
+        'of reusing their cached features (for comparison)')
     parser.add_argument(
         '--seed',
         type=int,
@@ -257,11 +271,13 @@ def run(args: argparse.Namespace) -> int:
         cfg.merge_from_dict(args.cfg_options)
     if args.seed is not None:
         torch.manual_seed(args.seed)
+    cache = sequence and not args.no_feature_cache
     inferencer = DfMInferencer(
         cfg,
         args.checkpoint,
         device=args.device,
-        panel_tile_width=args.panel_width)
+        panel_tile_width=args.panel_width,
+        feature_cache=max(args.frame_offsets or [1]) if cache else False)
     if not inferencer.pose_required:
         print('the model of this config does not read the ego-motion; '
               'preceding frames get the identity placeholder')
@@ -271,8 +287,10 @@ def run(args: argparse.Namespace) -> int:
         video = PanelVideoWriter(
             Path(args.out_dir) / f'{Path(args.images[0]).resolve().name}.mp4',
             fps=args.fps)
+    step_times = []
     try:
         for item in iterator:
+            start = time.perf_counter()
             output = inferencer(
                 item,
                 out_dir=args.out_dir,
@@ -282,6 +300,7 @@ def run(args: argparse.Namespace) -> int:
             result = output['predictions'][0]
             if video is not None:
                 video.write(output['visualization'][0]['panel'])
+            step_times.append(time.perf_counter() - start)
             shown = sum(s >= args.score_thr for s in result['scores_3d'])
             message = (f'{result["name"]}: {len(result["scores_3d"])} '
                        f'detections ({shown} with score >= {args.score_thr})')
@@ -297,7 +316,20 @@ def run(args: argparse.Namespace) -> int:
           f'{out / "vis"}')
     if video is not None:
         print(f'video: {video.path} ({video.num_frames} frames)')
+    if sequence:
+        _print_time_per_frame(step_times, inferencer.forward_times,
+                              inferencer.feature_cache is not None)
     return 0
+
+
+def _print_time_per_frame(step_times: List[float], forward_times: List[float],
+                          cache: bool) -> None:
+    """The mean time per frame over the frames after the first (its step
+    fills the cache and includes the warm-up)."""
+    state = 'on' if cache else 'off'
+    print(f'time per frame (mean over frames 2-{len(step_times)}, feature '
+          f'cache {state}): {statistics.mean(step_times[1:]):.3f} s per '
+          f'step, {statistics.mean(forward_times[1:]):.3f} s model forward')
 
 
 def main(argv: Optional[List[str]] = None) -> int:

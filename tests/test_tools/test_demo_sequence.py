@@ -1,5 +1,6 @@
 """tools/demo.py's pictures (tiny config, random weights): a folder of
-frames gives one panel per frame and a video with one frame per input; the
+frames gives one panel per frame and a video with one frame per input, and
+its time per frame with the feature cache on (default) or off; the
 real shared KITTI pair with its labels and LiDAR gives the depth-error
 picture and the matching in the JSON."""
 import importlib.util
@@ -43,15 +44,15 @@ def _count_frames(path: Path) -> int:
     return count
 
 
-def test_sequence_gives_a_panel_per_frame_and_a_video(demo_main, tmp_path,
-                                                      capsys):
+def _write_sequence(tmp_path: Path, num_frames: int) -> list:
+    """A folder of ``num_frames`` moving-texture frames, its calibration and
+    pose files: the demo's arguments before ``--config``."""
     frames = tmp_path / 'drive_frames'
     frames.mkdir()
     rng = np.random.default_rng(0)
     texture = cv2.GaussianBlur(
         rng.random((75, 256, 3)).astype(np.float32), (0, 0), 2.0)
     texture = np.round(texture / texture.max() * 255).astype(np.uint8)
-    num_frames = 3
     for i in range(num_frames):
         cv2.imwrite(
             str(frames / f'{i:06d}.png'), texture[:, 2 * i:2 * i + 248])
@@ -60,15 +61,24 @@ def test_sequence_gives_a_panel_per_frame_and_a_video(demo_main, tmp_path,
     poses = tmp_path / 'pose.txt'
     poses.write_text('\n'.join(f'1 0 0 0 0 1 0 0 0 0 1 {float(z)}'
                                for z in range(num_frames)))
+    return [str(frames), '--cam2img', str(calib), '--pose', str(poses)]
+
+
+def test_sequence_gives_a_panel_per_frame_and_a_video(demo_main, tmp_path,
+                                                      capsys):
+    """Catches: a folder run that loses frames (panels, video, JSON) or
+    does not report its time per frame with the cache on."""
+    num_frames = 3
     out = tmp_path / 'out'
-    assert demo_main([
-        str(frames), '--cam2img',
-        str(calib), '--pose',
-        str(poses), '--config',
-        str(TINY_CONFIG), '--out-dir',
-        str(out), '--fps', '5', '--panel-width', '256'
-    ] + SOME_BOXES) == 0
+    assert demo_main(
+        _write_sequence(tmp_path, num_frames) + [
+            '--config',
+            str(TINY_CONFIG), '--out-dir',
+            str(out), '--fps', '5', '--panel-width', '256'
+        ] + SOME_BOXES) == 0
     captured = capsys.readouterr()
+    assert ('time per frame (mean over frames 2-3, feature cache on): '
+            in captured.out)
     video = out / 'drive_frames.mp4'
     assert f'video: {video} ({num_frames} frames)' in captured.out
     assert 'DfM' in captured.err  # the progress bar
@@ -84,6 +94,26 @@ def test_sequence_gives_a_panel_per_frame_and_a_video(demo_main, tmp_path,
     # two 256-wide image tiles and the bird's-eye view
     assert size[1] > 2 * 256
     assert len(list((out / 'preds').glob('*.json'))) == num_frames
+
+
+def test_sequence_without_the_feature_cache(demo_main, tmp_path, capsys):
+    """``--no-feature-cache``: every frame still gets its results, and the
+    time per frame says the cache was off.
+
+    Catches: the switch ignored (the message would say ``on``) or the
+    uncached folder path broken.
+    """
+    out = tmp_path / 'out'
+    assert demo_main(
+        _write_sequence(tmp_path, 2) + [
+            '--config',
+            str(TINY_CONFIG), '--out-dir',
+            str(out), '--panel-width', '128', '--no-feature-cache'
+        ] + SOME_BOXES) == 0
+    captured = capsys.readouterr()
+    assert ('time per frame (mean over frames 2-2, feature cache off): '
+            in captured.out)
+    assert len(list((out / 'preds').glob('*.json'))) == 2
 
 
 @pytest.fixture(scope='module')
