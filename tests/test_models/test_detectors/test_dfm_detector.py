@@ -175,17 +175,25 @@ def _assert_close_nested(ours, ref) -> None:
         for a, b in zip(ours, ref):
             _assert_close_nested(a, b)
     else:
-        torch.testing.assert_close(ours, ref, atol=1e-5, rtol=1e-4)
+        # float64 (the test's model and inputs): a sub-batch runs other
+        # kernels, whose sums of K < 1000 products differ by at most
+        # K * 2**-53 * sum|terms| ~ 1e-12 on these activations
+        torch.testing.assert_close(ours, ref, atol=1e-10, rtol=0)
 
 
+@pytest.mark.numerics
 def test_semantic_branch_runs_on_current_frames_only(tiny_cfg, packed_samples,
                                                      make_batch, monkeypatch):
     """The neck computes sem (and its pyramid) for the B current frames
     only and no geo_full; the network outputs equal those of a neck that
     computes everything for all B * (N + 1) frames and is sliced after."""
-    model = build(tiny_cfg).eval()
+    model = build(tiny_cfg).eval().double()  # an identity claim: float64
     batch = make_batch(model,
                        [packed_samples['plain'], packed_samples['flipped']])
+    batch['inputs'] = {
+        key: value.double() if torch.is_floating_point(value) else value
+        for key, value in batch['inputs'].items()
+    }
     sem_batches = []
     model.neck.sem_head.register_forward_hook(
         lambda module, args, output: sem_batches.append(args[0].shape[0]))
