@@ -4,9 +4,19 @@ from typing import Optional
 
 import pytest
 import torch
+from hypothesis import settings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO_ROOT.parent / 'shared' / 'data' / 'kitti_temporal_sample'
+#: how the skip reason of a test without the real KITTI sample begins
+REAL_DATA_SKIP = 'real KITTI sample not found'
+
+# Hypothesis: derandomized by default (CI, `make test`: the same examples on
+# every run), random exploration with HYPOTHESIS_PROFILE=random; no example
+# database in either, so no .hypothesis/ folder is written into the tree.
+settings.register_profile('derandomized', derandomize=True, database=None)
+settings.register_profile('random', derandomize=False, database=None)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'derandomized'))
 
 # One intra-op thread for the suite and the tools it starts: the suite runs
 # on 2-core machines, its distributed tests start two processes at once, and
@@ -62,9 +72,23 @@ def shared_sample_dir() -> Path:
     """The real KITTI temporal sample in ``../shared/data`` (never copied into
     the repository); tests that need it skip when it is absent."""
     if not (SHARED_DATA / '000008.png').is_file():
-        pytest.skip(f'real KITTI sample not found at {SHARED_DATA} '
+        pytest.skip(f'{REAL_DATA_SKIP} at {SHARED_DATA} '
                     '(expected ../shared/data beside the repository)')
     return SHARED_DATA
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    """One line at the end of the run: how many tests were skipped for
+    want of the real KITTI sample, and why."""
+    skipped = [
+        report for report in terminalreporter.stats.get('skipped', [])
+        if isinstance(report.longrepr, tuple)
+        and REAL_DATA_SKIP in str(report.longrepr[2])
+    ]
+    if skipped:
+        terminalreporter.write_line(
+            f'{len(skipped)} real-data tests skipped: {REAL_DATA_SKIP} at '
+            f'{SHARED_DATA} (expected ../shared/data beside the repository)')
 
 
 @pytest.fixture(scope='session')

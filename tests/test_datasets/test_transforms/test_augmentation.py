@@ -1,6 +1,7 @@
 """Multi-frame augmentation transforms: every pixel matrix against the real
 pixel operation, the canonical-space identity (property-based), boxes and
 points following the images, per-frame photometric distortion, bad input."""
+import os
 import pickle
 
 import cv2
@@ -221,6 +222,25 @@ def test_pad_keeps_coordinates():
 
 # --------------------------------------------------------------------------
 # (2) canonical space: augment then warp == warp then augment
+
+
+def test_hypothesis_runs_derandomized_without_database():
+    """The Hypothesis test below runs under tests/conftest.py's profile:
+    derandomized (the same examples on every run, as CI needs) unless
+    ``HYPOTHESIS_PROFILE=random`` asks for random exploration, and without
+    an example database (no ``.hypothesis/`` folder in the tree).
+
+    Catches (verified) the profile not loaded (Hypothesis' default: random
+    examples and a ``.hypothesis/`` database)."""
+    active = settings()
+    assert active.database is None
+    if os.environ.get('HYPOTHESIS_PROFILE', 'derandomized') == 'derandomized':
+        assert active.derandomize
+    assert not settings.get_profile('random').derandomize
+    assert settings.get_profile('random').database is None
+    # settings given to a test (as below) keep the profile's other values
+    own = settings(max_examples=30, deadline=None)
+    assert own.database is None and own.derandomize == active.derandomize
 
 
 @settings(max_examples=30, deadline=None)
