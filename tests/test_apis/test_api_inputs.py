@@ -166,3 +166,18 @@ def test_cur2prev_checks():
         as_cur2prev(bad, 1)
     with pytest.raises(ValueError, match='at least one preceding'):
         cur2prev_from_cam2global(np.eye(4)[None])
+
+
+@pytest.mark.parametrize('name', ['calib.txt', 'calib.json', 'pose.txt'])
+def test_binary_calibration_and_pose_files_are_named(tmp_path, name):
+    """A binary file given as --cam2img / --pose made the demo print a bare
+    ``'utf-8' codec can't decode`` without the file: the error must name
+    it and say that text was expected."""
+    path = tmp_path / name
+    path.write_bytes(b'P2: \xb1\xb2\x00\n')
+    reader = read_pose_file if name == 'pose.txt' else read_cam2img
+    with pytest.raises(ValueError) as err:
+        reader(path)
+    assert str(err.value) == (f'{path}: not a UTF-8 text file (byte 0xb1 at '
+                              'offset 4); expected numbers or JSON in text '
+                              'form')
