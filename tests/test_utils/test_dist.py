@@ -21,13 +21,11 @@ def make_cfg(**kwargs) -> Config:
 
 @pytest.fixture
 def torchrun_env(monkeypatch):
-    """torchrun's variables for a one-process group on a free port."""
-    import socket
-    with socket.socket() as sock:
-        sock.bind(('127.0.0.1', 0))
-        port = sock.getsockname()[1]
-    for key, value in zip(TORCHRUN_ENV,
-                          ('0', '0', '1', '127.0.0.1', str(port))):
+    """torchrun's variables for a one-process group. ``MASTER_PORT=0``: the
+    rank-0 store binds a free port itself (a one-process group needs no
+    known port), so no port is chosen here and then lost to another
+    process before the store binds it."""
+    for key, value in zip(TORCHRUN_ENV, ('0', '0', '1', '127.0.0.1', '0')):
         monkeypatch.setenv(key, value)
     yield
     if torch_dist.is_initialized():
