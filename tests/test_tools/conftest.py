@@ -16,7 +16,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Tuple
 
 import pytest
 
@@ -26,6 +26,9 @@ QUICK_CONFIG = REPO_ROOT / 'configs' / 'dfm' / \
     'dfm_tiny_1xb1-2iter_synthetic-quick.py'
 PYTHON = sys.executable
 RUN_TIMEOUT_S = 900
+#: what a process prints when another one took its port first (Python's
+#: and torch's TCPStore's errno 98 message)
+PORT_IN_USE = 'Address already in use'
 #: metric names written by KittiMetric and DfMDepthMetric
 METRIC_PREFIXES = ('Kitti metric/', 'depth/')
 
@@ -126,9 +129,32 @@ def _finish(started) -> ToolRun:
 
 
 def _free_port() -> int:
+    """A port the kernel reports free (bound to port 0, then released)."""
     with socket.socket() as sock:
         sock.bind(('127.0.0.1', 0))
         return sock.getsockname()[1]
+
+
+def retry_on_port_clash(run: ToolRun,
+                        start: Callable[[int], tuple],
+                        attempts: int = 2) -> ToolRun:
+    """``run``, or a new run ``start(port)`` on a newly chosen free port
+    (at most ``attempts`` times) while the last one failed with
+    ``PORT_IN_USE``: a port chosen free can be taken by another process
+    before the started one binds it."""
+    for _ in range(attempts):
+        if run.returncode == 0 or PORT_IN_USE not in run.output:
+            break
+        run = _finish(start(_free_port()))
+    return run
+
+
+@pytest.fixture(scope='session')
+def port_clash_retry() -> Tuple[Callable, Callable, Callable]:
+    """``(retry_on_port_clash, start, finish)``: the retry, the process start
+    (``start(cmd, work_dir, log, cwd, env)``) and the wait for it
+    (``finish(started) -> ToolRun``) of the runs below."""
+    return retry_on_port_clash, _start, _finish
 
 
 @pytest.fixture(scope='session')
@@ -257,7 +283,7 @@ def tool_runs(trained_run, synthetic_tree, tmp_path_factory,
             str(dirs['dist_resume']), '--resume',
             str(checkpoint), '--cfg-options'
         ] + options + ['train_cfg.max_iters=4'], elsewhere,
-                        dict(PYTHON=PYTHON, PORT=str(_free_port()))),
+                        dict(PYTHON=PYTHON)),
         'resume': ([
             PYTHON,
             str(TOOLS / 'train.py'),
@@ -273,9 +299,22 @@ def tool_runs(trained_run, synthetic_tree, tmp_path_factory,
             str(checkpoint), '--work-dir',
             str(dirs['mim_test']), '--cfg-options'
         ] + options, elsewhere, None)
+
+    def start(name: str, port: Optional[int] = None):
+        cmd, cwd, env = commands[name]
+        if port is not None:  # the master port of a distributed run
+            shutil.rmtree(dirs[name])
+            dirs[name].mkdir()
+            env = dict(env, PORT=str(port))
+        return _start(cmd, dirs[name], dirs[name].parent / f'{name}.log', cwd,
+                      env)
+
     started = {
-        name: _start(cmd, dirs[name], dirs[name].parent / f'{name}.log', cwd,
-                     env)
-        for name, (cmd, cwd, env) in commands.items()
+        name: start(name,
+                    _free_port() if name == 'dist_resume' else None)
+        for name in commands
     }
-    return {name: _finish(s) for name, s in started.items()}
+    runs = {name: _finish(s) for name, s in started.items()}
+    runs['dist_resume'] = retry_on_port_clash(
+        runs['dist_resume'], lambda port: start('dist_resume', port))
+    return runs

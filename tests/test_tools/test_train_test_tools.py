@@ -3,6 +3,8 @@ distributed CPU training (tools/dist_train.sh, gloo) and resume, on the quick
 config and a tiny synthetic tree (runs shared through conftest fixtures)."""
 import math
 import re
+import socket
+import sys
 
 import pytest
 import torch
@@ -102,6 +104,39 @@ def test_distributed_cpu_training_resumes(trained_run, tool_runs):
     metrics, single = run.val_metrics(), trained_run.val_metrics()
     for key in ('depth/all_num_pixels', 'depth/fg_num_pixels'):
         assert metrics[key] == single[key]
+
+
+def test_port_clash_is_retried_on_a_new_port(port_clash_retry, tmp_path):
+    """A process that listens on the port it is given, started on a port
+    another socket holds (as when another process takes a port between its
+    choice and the bind), fails with "Address already in use"; the retry
+    starts it again on a newly chosen free port, where it succeeds.
+
+    Catches (verified) the retry left out (the distributed run, which needs
+    a known master port, then fails whenever its port is taken first)."""
+    retry, start, finish = port_clash_retry
+    listen = ('import socket, sys; s = socket.socket(); '
+              's.bind(("127.0.0.1", int(sys.argv[1]))); s.listen(); '
+              'print("listening on", sys.argv[1])')
+    ports = []
+
+    def start_on(port: int):
+        ports.append(port)
+        return start([sys.executable, '-c', listen,
+                      str(port)], tmp_path, tmp_path / f'{len(ports)}.log',
+                     tmp_path, None)
+
+    with socket.socket() as taken:
+        taken.bind(('127.0.0.1', 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        failed = finish(start_on(busy))
+        assert failed.returncode != 0
+        assert 'Address already in use' in failed.output
+        run = retry(failed, start_on)
+    run.check()
+    assert len(ports) == 2 and ports[1] != busy
+    assert f'listening on {ports[1]}' in run.output
 
 
 def test_resume_continues_the_schedule(tool_runs):
