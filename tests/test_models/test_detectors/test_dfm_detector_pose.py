@@ -88,7 +88,10 @@ def test_pose_free_losses_and_gradients(tiny_cfg, packed_samples, make_batch):
         torch.as_tensor(np.stack([m['cam2img'] for m in metas])),
         torch.stack([p.pred_cur2prev for p in preds]),
         img_shape=torch.tensor([m['img_shape'][:2] for m in metas]))
-    # float32 images through normalize / denormalize: ~1e-7 relative
+    # the same float32 computation on images that differ by the ~1e-7
+    # rounding of normalize / denormalize: ~1e-6 relative on the loss; 1e-4
+    # leaves room for other CPU kernels (AVX2 / AVX-512) of grid_sample and
+    # the SSIM convolutions
     torch.testing.assert_close(
         losses['loss_photometric'], expected.float(), rtol=1e-4, atol=1e-6)
     sum(scalar(v) for v in losses.values()).backward()
