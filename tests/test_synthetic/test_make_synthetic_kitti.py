@@ -585,3 +585,10 @@ def test_interrupted_generation_leaves_no_partial_file(tmp_path, monkeypatch):
     assert {p.name for p in pngs} >= {'000000.png', '000000_01.png'}
     for path in pngs:
         assert cv2.imread(str(path)) is not None, path
+    # the tree says it is incomplete, and --overwrite replaces it
+    meta = json.loads((tmp_path / 'synthetic_kitti.json').read_text())
+    assert meta['complete'] is False and meta['samples'] == []
+    monkeypatch.undo()
+    assert TOOL.main(argv + ['--overwrite']) == 0
+    meta = json.loads((tmp_path / 'synthetic_kitti.json').read_text())
+    assert meta['complete'] is True and len(meta['samples']) == 2

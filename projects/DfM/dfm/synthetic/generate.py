@@ -317,6 +317,19 @@ def make_synthetic_kitti(out_dir: str,
         raise ValueError(f'workers: expected an integer >= 1, got {workers}')
     root = Path(out_dir)
     _prepare_out_dir(root, overwrite)
+    # the marker first, ``complete`` false until every file is written: an
+    # interrupted run leaves a tree that ``overwrite`` may replace and that
+    # says it is incomplete
+    meta = dict(
+        generator='dfm.synthetic',
+        seed=seed,
+        num_train=num_train,
+        num_val=num_val,
+        config=asdict(config),
+        image_hw=list(kitti_calib(config.image_scale).image_hw),
+        complete=False,
+        samples=[])
+    atomic_write_text(root / META_FILE, json.dumps(meta, indent=1) + '\n')
 
     drive_numbers = np.random.default_rng(
         np.random.SeedSequence(seed,
@@ -360,14 +373,7 @@ def make_synthetic_kitti(out_dir: str,
     val_ids = list(range(num_train, total))
     write_image_sets(root, [('train', train_ids), ('val', val_ids),
                             ('trainval', train_ids + val_ids), ('test', [])])
-    meta = dict(
-        generator='dfm.synthetic',
-        seed=seed,
-        num_train=num_train,
-        num_val=num_val,
-        config=asdict(config),
-        image_hw=list(kitti_calib(config.image_scale).image_hw),
-        samples=results)
+    meta.update(complete=True, samples=results)
     atomic_write_text(root / META_FILE, json.dumps(meta, indent=1) + '\n')
     return GenerationSummary(
         num_samples=total,
