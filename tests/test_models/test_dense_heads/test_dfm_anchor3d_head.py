@@ -14,8 +14,7 @@ from mmengine.registry import init_default_scope
 from mmengine.structures import InstanceData
 
 import dfm  # noqa: F401  (registers the DfM modules)
-from dfm.models.detectors.dfm_detector import (bev_boxes_to_cam,
-                                               cam_boxes_to_bev)
+from dfm.geometry.box_frames import bev_boxes_to_cam, cam_boxes_to_bev
 from dfm.models.lifting import BEV2CAM, voxel_centers_cam
 
 TINY_CONFIG = (
