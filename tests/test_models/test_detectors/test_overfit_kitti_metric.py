@@ -7,7 +7,8 @@ What makes it converge within the budget (the detector itself is the real
 ``DfMDetector``, the tiny config reduced in :func:`car_only_config`): one
 class (Car), no auxiliary 2D head, no random augmentation, depth bins and
 BEV grid restricted to [2, 18] m (the objects are within 12 m), 48-row
-crops, Adam at 3e-3 then 3e-4 for the last 12 steps.
+crops, Adam at 3e-3 then 3e-4 for the last 12 steps, the direction loss at
+weight 1.0.
 
 The 3D/BEV IoUs do not depend on the heading sign: the heading is checked
 by KITTI's AOS (the 2D AP with each true positive weighted by ``(1 +
@@ -84,6 +85,11 @@ def car_only_config(tiny_cfg: Config) -> Config:
     model.train_cfg.assigner = [model.train_cfg.assigner[car]]
     model.aux_2d_head = None
     model.test_cfg.update(score_thr=0.05)
+    # the direction classifier at the weight of the box terms (0.2 in the
+    # paper config): at 0.2 the 48 steps left one car in three reversed
+    # where oneDNN and ATen run AVX2 kernels (AOS 66.7 for 2D AP 100);
+    # measured at 1.0: AOS 91.9 / 2D 91.9 (AVX2), 99.99 / 100 (AVX-512)
+    head.loss_dir.loss_weight = 1.0
     return cfg
 
 
@@ -208,6 +214,7 @@ def aos_ap40_moderate(messages: list) -> Optional[float]:
     return None if match is None else float(match.group(2))
 
 
+@pytest.mark.numerics
 def test_overfit_scores_high_kitti_ap(tiny_cfg, overfit_root, make_batch,
                                       dfm_pipeline, tmp_path, one_thread):
     cfg = car_only_config(tiny_cfg)
