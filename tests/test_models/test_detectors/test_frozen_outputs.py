@@ -24,6 +24,7 @@ def frozen() -> dict:
     return json.loads(FROZEN_FILE.read_text())
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize('variant', VARIANTS)
 def test_outputs_equal_frozen_reference(frozen, variant):
     """Catches any change of the losses, the raw head outputs, the depth and

@@ -2,6 +2,7 @@
 heavy stages in the backward pass without changing what is computed."""
 import copy
 
+import pytest
 import torch
 from frozen_reference import build_model, build_samples
 
@@ -32,6 +33,7 @@ def _gradients(with_cp: bool, variant: str) -> dict:
     }
 
 
+@pytest.mark.numerics
 def test_checkpointed_gradients_equal_plain_ones():
     """Catches a checkpointed stage that computes something else, drops a
     gradient (e.g. a non-reentrant segment whose inputs need no grad) or
