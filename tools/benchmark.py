@@ -6,7 +6,8 @@ Usage::
     python tools/benchmark.py [--configs CFG ...] [--device cpu] \\
         [--repeats 3] [--warmup 1] [--shape 320 1248] [--threads N] \\
         [--skip-train] [--skip-pipeline] [--pipeline-samples 20] \\
-        [--train-variants fp32 cp bf16 cp+bf16] [--kitti-sample DIR]
+        [--train-variants fp32 cp bf16 cp+bf16] [--kitti-sample DIR] \\
+        [--sequence]
 
 Defaults: the paper config (``configs/dfm/dfm_r34_8xb1-60e_kitti-3class.py``)
 and the lean config, one preceding frame, the paper's input (KITTI bottom
@@ -41,6 +42,23 @@ Every measurement runs in a fresh subprocess, so its peak memory is its own.
   not possible, ``ru_maxrss``, the process's peak so far); on CUDA
   ``torch.cuda.max_memory_allocated`` (reset likewise). Both are absolute
   (they include the model and, on CPU, the Python process).
+- Sequence inference (``--sequence``): time and FLOPs per frame of a
+  video, each frame with its ``--num-prev`` predecessors, uncached
+  (``model.test_step``: the backbone + neck on all frames) and with the
+  feature cache of ``DfMInferencer(feature_cache=...)``
+  (``FrameFeatureCache`` and ``predict(..., keep_frame_feats=True)``: the
+  backbone + neck on the current frame only, the preceding frames'
+  features from the cache). Time: the median over ``--repeats`` frames
+  after ``--warmup`` frames (at least ``--num-prev``, which fill the
+  cache), per stage as above, the two paths alternating frame by frame in
+  one worker. FLOPs per stage: one frame per path under
+  ``torch.utils.flop_counter.FlopCounterMode``, by the module hierarchy:
+  ``backbone`` (backbone, neck), ``3D aggregation`` (aggregation, fusion,
+  depth head), ``lifting`` (voxel lifting), ``BEV + head`` (voxel_to_bev,
+  BEV hourglass, anchor head) and ``other`` (the pose head, the detector's
+  own ops). The cost volume's warp is bilinear sampling, which
+  FlopCounterMode does not count (its few matmuls are in ``other``). The
+  cached / uncached ratios of both follow the table.
 - Data pipeline: samples/s of the config's training pipeline (flip,
   resize, crop, pad, LiDAR depth map; 2 frames at KITTI size) on a KITTI
   tree built in a temporary folder around the real shared sample
@@ -77,6 +95,13 @@ DEFAULT_SAMPLE = REPO.parent / 'shared' / 'data' / 'kitti_temporal_sample'
 STAGES = ('backbone', 'cost volume', '3D aggregation', 'lifting', 'BEV + head',
           'post-processing', 'other')
 PAPER_GPU = {'total': 0.32, 'cost volume': 0.012}
+#: FLOP stages of the sequence measurement: the detector's children counted
+FLOP_STAGES = {
+    'backbone': ('backbone', 'neck'),
+    '3D aggregation': ('aggregation', 'fusion', 'depth_head'),
+    'lifting': ('voxel_lifting', ),
+    'BEV + head': ('voxel_to_bev', 'bev_backbone', 'bbox_head'),
+}
 RESULT_TAG = 'BENCHMARK_RESULT '
 #: training variants: activation checkpointing and bfloat16 autocast
 TRAIN_VARIANTS = {
@@ -383,6 +408,107 @@ def infer_worker(spec: dict) -> dict:
         params=sum(p.numel() for p in model.parameters()))
 
 
+def _sequence_batches(shape, num_prev: int, num_steps: int) -> List[dict]:
+    """Collated samples of a video of random-texture frames (2 px of motion
+    per frame): step ``t``'s current frame is frame ``t + num_prev``, its
+    preceding frames the ``num_prev`` before it, latest first."""
+    frames = _frames(shape, num_steps + num_prev)[::-1]
+    batches = []
+    for step in range(num_steps):
+        results = _results(shape, num_prev)
+        results['img'] = [
+            frames[step + num_prev - k] for k in range(num_prev + 1)
+        ]
+        batches.append(_batch(results, ['img']))
+    return batches
+
+
+def _flops_per_stage(model, run: Callable[[], None]) -> Dict[str, float]:
+    """FLOPs of one ``run`` per :data:`FLOP_STAGES` stage (by the module
+    hierarchy of ``FlopCounterMode``), ``other`` and ``total``."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        run()
+    counts = {
+        name: float(sum(ops.values()))
+        for name, ops in counter.get_flop_counts().items()
+    }
+    root = type(model).__name__
+    flops = {
+        stage: sum(counts.get(f'{root}.{child}', 0.0) for child in children)
+        for stage, children in FLOP_STAGES.items()
+    }
+    flops['total'] = counts.get('Global', 0.0)
+    flops['other'] = flops['total'] - sum(flops[stage]
+                                          for stage in FLOP_STAGES)
+    return flops
+
+
+def sequence_worker(spec: dict) -> dict:
+    """Time and FLOPs per frame of a video, uncached and with the feature
+    cache (module docstring)."""
+    from dfm.apis import FrameFeatureCache
+
+    device = torch.device(spec['device'])
+    cfg, model = _build_model(spec['config'], device)
+    model.eval()
+    num_prev = spec['num_prev']
+    warmup = max(spec['warmup'], num_prev)
+    num_steps = warmup + spec['repeats'] + 1
+    profiler = StageProfiler(model, device)
+    cache = FrameFeatureCache(num_prev)
+
+    def key(frame: int) -> tuple:
+        return f'frame {frame}', 0, 0
+
+    def uncached(batch: dict, step: int) -> None:
+        model.test_step(copy.copy(batch))
+
+    def cached(batch: dict, step: int) -> None:
+        data = model.data_preprocessor(copy.copy(batch), False)
+        inputs = data['inputs']
+        input_hw = tuple(inputs['imgs'].shape[-2:])
+        prev = cache.lookup(
+            [[key(step + num_prev - k) for k in range(1, num_prev + 1)]],
+            input_hw)
+        if prev is None and step >= num_prev:
+            raise RuntimeError(f'sequence step {step}: feature cache miss')
+        if prev is not None:
+            inputs = dict(inputs, prev_frame_feats=prev)
+        preds = model(
+            inputs,
+            data['data_samples'],
+            mode='predict',
+            keep_frame_feats=True)
+        cache.store(key(step + num_prev), preds[0].frame_feats, input_hw)
+
+    # the two paths alternate frame by frame, so a drift in the machine's
+    # load affects both alike
+    paths = dict(uncached=uncached, cached=cached)
+    batches = {
+        name: _sequence_batches(spec['shape'], num_prev, num_steps)
+        for name in paths
+    }
+    runs: Dict[str, list] = {name: [] for name in paths}
+    with torch.no_grad():
+        for step in range(num_steps - 1):
+            for name, step_fn in paths.items():
+                batch = batches[name][step]
+                record = profiler.measure(lambda: step_fn(batch, step))
+                if step >= warmup:
+                    runs[name].append(record)
+        out = dict(threads=torch.get_num_threads())
+        for name, step_fn in paths.items():
+            out[name] = dict(
+                median=_median(runs[name]),
+                runs=[r['total'] for r in runs[name]],
+                flops=_flops_per_stage(
+                    model, lambda: step_fn(batches[name][-1], num_steps - 1)))
+    out['memory_method'] = profiler.memory.method
+    return out
+
+
 def train_worker(spec: dict) -> dict:
     from mmengine.optim import build_optim_wrapper
 
@@ -542,7 +668,10 @@ def pipeline_worker(spec: dict) -> dict:
 
 
 WORKERS = dict(
-    infer=infer_worker, train=train_worker, pipeline=pipeline_worker)
+    infer=infer_worker,
+    train=train_worker,
+    pipeline=pipeline_worker,
+    sequence=sequence_worker)
 
 
 def _run_worker(spec: dict) -> dict:
@@ -682,6 +811,49 @@ def print_variant_ratios(results: Dict[str, dict], configs: Dict[str, str],
                   f'{base["peak total"]:.0f} MB)')
 
 
+def print_sequence(results: Dict[str, dict], args, device_name: str) -> None:
+    """Time and FLOPs per frame of each config, uncached and cached, per
+    stage, and the cached / uncached ratios."""
+    paths = ('uncached', 'cached')
+    header = ['stage']
+    for name in results:
+        header += [f'{name} {p} s' for p in paths]
+        header += [f'{name} {p} GFLOP' for p in paths]
+    rows = []
+    for stage in STAGES + ('total', ):
+        row = [stage]
+        for result in results.values():
+            row += [
+                f'{result[p]["median"].get(stage, 0.0):.3f}' for p in paths
+            ]
+            row += [
+                '-' if stage not in result[p]['flops'] else
+                f'{result[p]["flops"][stage] / 1e9:.1f}' for p in paths
+            ]
+        rows.append(row)
+    first = next(iter(results.values()))
+    title = (f'Sequence inference per frame, batch 1, each frame with '
+             f'{args.num_prev} preceding, {args.shape[0]}x{args.shape[1]}, '
+             f'{device_name}, {first["threads"]} threads: uncached '
+             '(backbone + neck on all frames) vs feature cache (current frame '
+             f'only); time: median of {args.repeats} frames after '
+             f'{max(args.warmup, args.num_prev)} warm-up; FLOPs: one frame, '
+             'FlopCounterMode (grid sampling not counted)')
+    print(_table(title, header, rows))
+    for name, result in results.items():
+        uncached, cached = result['uncached'], result['cached']
+        flops_u, flops_c = (uncached['flops']['total'],
+                            cached['flops']['total'])
+        time_u, time_c = (uncached['median']['total'],
+                          cached['median']['total'])
+        print(f'  {name} cached / uncached per frame: FLOPs '
+              f'{flops_c / flops_u:.2f}x ({flops_c / 1e9:.1f} vs '
+              f'{flops_u / 1e9:.1f} GFLOP), time {time_c / time_u:.2f}x '
+              f'({time_c:.3f} s vs {time_u:.3f} s); backbone + neck '
+              f'{100 * uncached["flops"]["backbone"] / flops_u:.0f} % of the '
+              'uncached FLOPs')
+
+
 def print_pipeline(result: dict) -> None:
     rows = [[name, f'{1000 * seconds:.1f}']
             for name, seconds in result['transforms'].items()]
@@ -723,6 +895,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=['fp32', 'cp'],
         choices=list(TRAIN_VARIANTS),
         help='training variants per config (default: fp32 cp)')
+    parser.add_argument(
+        '--sequence',
+        action='store_true',
+        help='also measure sequence inference per frame, uncached vs the '
+        'feature cache (time and FLOPs per stage, ratios)')
     parser.add_argument('--skip-inference', action='store_true')
     parser.add_argument('--skip-train', action='store_true')
     parser.add_argument('--skip-pipeline', action='store_true')
@@ -775,6 +952,13 @@ def main(argv=None) -> int:
             for name, path in configs.items()
         }
         print_inference(results, args, device_name)
+        print()
+    if args.sequence:
+        results = {
+            name: _run_worker(dict(base, kind='sequence', config=path))
+            for name, path in configs.items()
+        }
+        print_sequence(results, args, device_name)
         print()
     if not args.skip_train:
         results = {

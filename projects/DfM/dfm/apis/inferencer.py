@@ -311,8 +311,11 @@ class DfMInferencer(BaseInferencer):
         cached = self.feature_cache.lookup(keys['prev'], input_hw)
         if cached is not None:
             inputs = dict(inputs, prev_frame_feats=cached)
-        preds = self.model.predict(
-            inputs, data['data_samples'], keep_frame_feats=True)
+        preds = self.model(
+            inputs,
+            data['data_samples'],
+            mode='predict',
+            keep_frame_feats=True)
         for key, pred in zip(keys['img'], preds):
             self.feature_cache.store(key, pred.frame_feats, input_hw)
             del pred.frame_feats
