@@ -190,3 +190,28 @@ def test_head_bad_config_and_inputs_raise():
     with pytest.raises(ValueError, match='without loss_depth'):
         _head(loss_depth=None).loss_by_feat(
             torch.randn(1, 5, 3, 4), torch.zeros(1, 12, 16), None)
+
+
+@pytest.mark.parametrize('out_stride', [1, 2, 4])
+def test_sparse_fine_logits_equal_the_dense_ones(out_stride):
+    """Catches the loss's sparse path (fine logits at the LiDAR pixels only,
+    for memory) sampling other positions, another pixel order or other bin
+    weights than the dense ``fine_logits``: equal in float64, where the only
+    difference is the rounding of the grid coordinate (~1e-16 relative)."""
+    torch.manual_seed(0)
+    head = _head(out_stride=out_stride).double()
+    coarse = torch.randn(2, 5, 3, 4, dtype=torch.float64)
+    dense = head.fine_logits(coarse, (12, 16))  # (2, 17, H_o, W_o)
+    pixels = torch.rand(2, *dense.shape[-2:]) < 0.3
+    pixels[1] = False  # a sample without LiDAR
+    pixels[1, 0, -1] = True
+    sparse = head.fine_logits_at(coarse, pixels)
+    expected = dense.permute(0, 2, 3, 1)[pixels]
+    assert sparse.shape == expected.shape
+    torch.testing.assert_close(sparse, expected, atol=1e-12, rtol=0)
+    if out_stride == 1:
+        # the loss on the same pixels (no LiDAR downsampling at stride 1)
+        depth = torch.where(pixels, 6.0, 0.0).double()
+        loss = head.loss_by_feat(coarse, depth, None)['loss_depth']
+        torch.testing.assert_close(
+            loss, head.loss_depth(dense, depth, None), atol=1e-12, rtol=0)

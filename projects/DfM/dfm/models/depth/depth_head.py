@@ -345,8 +345,48 @@ class DfMDepthHead(BaseModule):
     def _fine_loss(self, coarse_logits: Tensor, depth_map: Tensor,
                    fg_mask: Optional[Tensor]) -> Tensor:
         with autocast_disabled(coarse_logits.device):
-            fine = self.fine_logits(
-                at_least_float32(coarse_logits),
-                (depth_map.shape[-2] * self.out_stride,
-                 depth_map.shape[-1] * self.out_stride))
-            return self.loss_depth(fine, depth_map, fg_mask)
+            coarse_logits = at_least_float32(coarse_logits)
+            valid = self.loss_depth.valid_pixels(depth_map)
+            if not valid.any():
+                return coarse_logits.sum() * 0.0
+            # only the LiDAR pixels: the dense fine logits (D_f bins at the
+            # output stride) would be the largest tensors of the model
+            return self.loss_depth.pixel_loss(
+                self.fine_logits_at(coarse_logits, valid), depth_map[valid],
+                None if fg_mask is None else fg_mask[valid])
+
+    def fine_logits_at(self, coarse_logits: Tensor, pixels: Tensor) -> Tensor:
+        """:meth:`fine_logits` at some output pixels only.
+
+        Args:
+            coarse_logits: ``(B, D_c, h, w)``.
+            pixels: ``(B, H_o, W_o)`` bool, the output-stride pixels wanted.
+
+        Returns:
+            ``(P, D_f)`` logits of the ``P`` True pixels in row-major
+            ``(b, y, x)`` order (as ``fine_logits(...)[b, :, y, x]``, the
+            same bilinear weights and bin interpolation per pixel).
+        """
+        batch, _, height, width = coarse_logits.shape
+        owner, ys, xs = pixels.nonzero(as_tuple=True)
+        counts = pixels.flatten(1).sum(dim=1)
+        starts = counts.cumsum(0) - counts
+        rank = torch.arange(owner.numel(), device=owner.device) - starts[owner]
+        ratio = self.out_stride / self.feat_stride
+        dtype = coarse_logits.dtype
+        # resample_feature_map's grid, at the wanted pixels of each sample
+        # (padded to the largest count)
+        grid = coarse_logits.new_zeros(batch, 1, int(counts.max()), 2)
+        grid[owner, 0, rank] = torch.stack([
+            2 * (xs.to(dtype) * ratio) / max(width - 1, 1) - 1, 2 *
+            (ys.to(dtype) * ratio) / max(height - 1, 1) - 1
+        ],
+                                           dim=-1)
+        sampled = F.grid_sample(
+            coarse_logits,
+            grid,
+            mode='bilinear',
+            padding_mode='border',
+            align_corners=True)  # (B, D_c, 1, P_max)
+        rows = sampled[:, :, 0].permute(0, 2, 1)[owner, rank]  # (P, D_c)
+        return interpolate_depth_bins(rows.T.unsqueeze(0), self.num_bins)[0].T

@@ -118,25 +118,43 @@ class DfMDepthLoss(nn.Module):
         if not torch.isfinite(depth_map).all() or (depth_map < 0).any():
             raise ValueError('depth_map must be finite and >= 0 '
                              '(0 = no LiDAR)')
-        d_min, d_max = self.depth_range
-        valid = (depth_map > 0) & (depth_map >= d_min) & (depth_map <= d_max)
-        num_valid = valid.sum()
-        if num_valid == 0:
+        valid = self.valid_pixels(depth_map)
+        if not valid.any():
             return pred.sum() * 0.0
-        pred_valid = pred.permute(0, 2, 3, 1)[valid]
+        return self.pixel_loss(
+            pred.permute(0, 2, 3, 1)[valid], depth_map[valid],
+            None if fg_mask is None else fg_mask[valid])
+
+    def valid_pixels(self, depth_map: Tensor) -> Tensor:
+        """Pixels with a target: ``d* > 0`` inside the bin range."""
+        d_min, d_max = self.depth_range
+        return (depth_map > 0) & (depth_map >= d_min) & (depth_map <= d_max)
+
+    def pixel_loss(self, pred: Tensor, depth: Tensor,
+                   fg: Optional[Tensor]) -> Tensor:
+        """The loss of the valid pixels alone.
+
+        Args:
+            pred: ``(P, D)`` logits or probabilities of the valid pixels.
+            depth: ``(P,)`` their LiDAR depths (inside the range).
+            fg: ``(P,)`` bool foreground flags, or ``None``.
+
+        Returns:
+            Scalar loss (the mean over the ``P`` pixels, weighted).
+        """
         if self.pred_type == 'logits':
-            log_q = pred_valid.log_softmax(dim=-1)
+            log_q = pred.log_softmax(dim=-1)
         else:
-            log_q = pred_valid.clamp(min=self.eps).log()
-        target = soft_depth_target(depth_map[valid].to(log_q.dtype),
-                                   self.bin_centers.to(log_q.dtype))
+            log_q = pred.clamp(min=self.eps).log()
+        target = soft_depth_target(
+            depth.to(log_q.dtype), self.bin_centers.to(log_q.dtype))
         per_bin = -target * log_q
         if self.gamma > 0:
             per_bin = per_bin * (1 - log_q.exp()).clamp(min=0)**self.gamma
         per_pixel = per_bin.sum(dim=-1)
-        if fg_mask is None:
+        if fg is None:
             weight = torch.full_like(per_pixel, self.bg_weight)
         else:
-            weight = torch.where(fg_mask[valid], self.fg_weight,
+            weight = torch.where(fg, self.fg_weight,
                                  self.bg_weight).to(per_pixel.dtype)
-        return self.loss_weight * (weight * per_pixel).sum() / num_valid
+        return self.loss_weight * (weight * per_pixel).sum() / pred.shape[0]
