@@ -12,6 +12,13 @@ the current image stands in with the identity motion)::
 
     python tools/demo.py FRAMES_DIR --cam2img CALIB --pose pose.txt ...
 
+A video file (``.mp4``, ``.avi``, ``.mov``, ``.mkv``, read with OpenCV) is a
+sequence too: its frames are written to ``OUT/frames/STEM/`` (PNG,
+``000000.png`` ...) and processed as that folder (``--pose``: one pose per
+frame)::
+
+    python tools/demo.py drive.mp4 --cam2img CALIB --config CFG ...
+
 A folder runs with the feature cache (``DfMInferencer(feature_cache=...)``):
 each frame's backbone + neck features are computed once and reused as the
 next frames' preceding features (same outputs; ``--no-feature-cache`` turns
@@ -65,6 +72,7 @@ import time
 from pathlib import Path
 from typing import List, Optional
 
+import cv2
 import torch
 from mmengine.config import Config, DictAction
 from tqdm import tqdm
@@ -76,6 +84,32 @@ from dfm.datasets.converters.kitti_io import (read_calib, read_label,
 from dfm.visualization import PanelVideoWriter
 
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp')
+VIDEO_SUFFIXES = ('.mp4', '.avi', '.mov', '.mkv')
+
+
+def _video_frames(video: Path, out_dir: Path) -> Path:
+    """The frames of a video file written as ``out_dir/frames/STEM/
+    NNNNNN.png``; returns that folder."""
+    capture = cv2.VideoCapture(str(video))
+    if not capture.isOpened():
+        raise ValueError(f'{video}: OpenCV cannot open this video file')
+    folder = out_dir / 'frames' / video.stem
+    folder.mkdir(parents=True, exist_ok=True)
+    count = 0
+    try:
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            if not cv2.imwrite(str(folder / f'{count:06d}.png'), frame):
+                raise ValueError(f'{folder}: could not write frame {count}')
+            count += 1
+    finally:
+        capture.release()
+    if count < 2:
+        raise ValueError(f'{video}: a sequence needs at least 2 frames, '
+                         f'OpenCV read {count}')
+    return folder
 
 
 def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
@@ -86,8 +120,8 @@ def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument(
         'images',
         nargs='+',
-        help='CUR_IMG PREV_IMG [PREV_IMG ...], or one folder of consecutive '
-        'frames')
+        help='CUR_IMG PREV_IMG [PREV_IMG ...], one folder of consecutive '
+        'frames, or one video file')
     parser.add_argument(
         '--cam2img', required=True, help='intrinsics file (CALIB)')
     parser.add_argument(
@@ -261,6 +295,13 @@ def _sequence_inputs(args, cam2img) -> List[dict]:
 def run(args: argparse.Namespace) -> int:
     _check_offsets(args.frame_offsets)
     cam2img = read_cam2img(args.cam2img, args.calib_key)
+    if len(args.images) == 1 and Path(
+            args.images[0]).suffix.lower() in VIDEO_SUFFIXES:
+        if not Path(args.images[0]).is_file():
+            raise FileNotFoundError(f'{args.images[0]}: no such video file')
+        args.images = [
+            str(_video_frames(Path(args.images[0]), Path(args.out_dir)))
+        ]
     sequence = len(args.images) == 1 and Path(args.images[0]).is_dir()
     if sequence:
         inputs = _sequence_inputs(args, cam2img)

@@ -1,6 +1,7 @@
 """tools/demo.py's pictures (tiny config, random weights): a folder of
 frames gives one panel per frame and a video with one frame per input, and
-its time per frame with the feature cache on (default) or off; the
+its time per frame with the feature cache on (default) or off, and a video
+file runs as the folder of its frames; the
 real shared KITTI pair with its labels and LiDAR gives the depth-error
 picture and the matching in the JSON."""
 import importlib.util
@@ -114,6 +115,51 @@ def test_sequence_without_the_feature_cache(demo_main, tmp_path, capsys):
     assert ('time per frame (mean over frames 2-2, feature cache off): '
             in captured.out)
     assert len(list((out / 'preds').glob('*.json'))) == 2
+
+
+def test_video_file_is_a_sequence(demo_main, tmp_path, capsys):
+    """A video file runs as the folder of its frames (OpenCV).
+
+    Catches: frames lost or reordered between the video and the panels (one
+    panel and one output video frame per input frame), and a video that
+    cannot give a sequence (one frame) passing without a one-line error.
+    """
+    args = _write_sequence(tmp_path, 3)
+    frames = sorted(Path(args[0]).glob('*.png'))
+    video = tmp_path / 'drive.avi'
+    writer = cv2.VideoWriter(
+        str(video), cv2.VideoWriter_fourcc(*'MJPG'), 5, (248, 75))
+    for frame in frames:
+        writer.write(cv2.imread(str(frame)))
+    writer.release()
+    out = tmp_path / 'out'
+    assert demo_main([str(video)] + args[1:] + [
+        '--config',
+        str(TINY_CONFIG), '--out-dir',
+        str(out), '--panel-width', '128'
+    ] + SOME_BOXES) == 0
+    captured = capsys.readouterr()
+    extracted = sorted((out / 'frames' / 'drive').glob('*.png'))
+    assert [p.name for p in extracted] == [f'{i:06d}.png' for i in range(3)]
+    assert _count_frames(out / 'drive.mp4') == 3
+    assert f'video: {out / "drive.mp4"} (3 frames)' in captured.out
+    assert len(list((out / 'vis').glob('*_panel.jpg'))) == 3
+
+    short = tmp_path / 'short.avi'
+    writer = cv2.VideoWriter(
+        str(short), cv2.VideoWriter_fourcc(*'MJPG'), 5, (248, 75))
+    writer.write(cv2.imread(str(frames[0])))
+    writer.release()
+    assert demo_main([str(short)] + args[1:] + [
+        '--config',
+        str(TINY_CONFIG), '--out-dir',
+        str(tmp_path / 'out_short')
+    ]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert error == [
+        f'demo.py: error: {short}: a sequence needs at least 2 frames, '
+        'OpenCV read 1'
+    ]
 
 
 @pytest.fixture(scope='module')
