@@ -560,6 +560,8 @@ def train_worker(spec: dict) -> dict:
 def _kitti_tree(sample_dir: Path, root: Path) -> None:
     """A KITTI tree around the real sample (sample 000008, the 3rd preceding
     frame, calib, labels, LiDAR, raw pose and mapping)."""
+    from dfm.datasets.converters.kitti_io import format_calib, format_label
+
     with open(sample_dir / 'kitti_000008_infos.pkl', 'rb') as f:
         info = pickle.load(f)[0]
     base = root / 'training'
@@ -570,26 +572,8 @@ def _kitti_tree(sample_dir: Path, root: Path) -> None:
                 base / 'prev_2' / '000008_03.png')
     shutil.copy(sample_dir / 'kitti_000008.bin',
                 base / 'velodyne' / '000008.bin')
-    lines = []
-    for key in ('P0', 'P1', 'P2', 'P3', 'R0_rect', 'Tr_velo_to_cam',
-                'Tr_imu_to_velo'):
-        mat = np.asarray(info['calib'][key])
-        mat = mat[:3, :3] if key == 'R0_rect' else mat[:3]
-        lines.append(f'{key}: ' +
-                     ' '.join(repr(float(v)) for v in mat.ravel()))
-    (base / 'calib' / '000008.txt').write_text('\n'.join(lines) + '\n')
-    annos = info['annos']
-    rows = []
-    for i, name in enumerate(annos['name']):
-        length, height, width = annos['dimensions'][i]
-        values = [
-            annos['truncated'][i],
-            int(annos['occluded'][i]), annos['alpha'][i], *annos['bbox'][i],
-            height, width, length, *annos['location'][i],
-            annos['rotation_y'][i]
-        ]
-        rows.append(' '.join([str(name)] + [str(v) for v in values]))
-    (base / 'label_2' / '000008.txt').write_text('\n'.join(rows) + '\n')
+    (base / 'calib' / '000008.txt').write_text(format_calib(info['calib']))
+    (base / 'label_2' / '000008.txt').write_text(format_label(info['annos']))
     (root / 'ImageSets').mkdir()
     (root / 'ImageSets' / 'train.txt').write_text('000008\n')
     (root / 'ImageSets' / 'val.txt').write_text('')

@@ -13,6 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
+from dfm.datasets.converters.kitti_io import format_calib, format_label
+
 REPO = Path(__file__).resolve().parents[2]
 TINY_CONFIG = REPO / 'configs' / '_base_' / 'models' / 'dfm_tiny_synthetic.py'
 POSE_TXT = 'raw/2011_09_26_drive_0064_sync/pose.txt'
@@ -169,24 +171,9 @@ def kitti_files(shared_sample_dir, tmp_path_factory) -> dict:
     with open(shared_sample_dir / 'kitti_000008_infos.pkl', 'rb') as f:
         info = pickle.load(f)[0]
     root = tmp_path_factory.mktemp('kitti_000008_seq')
-    calib = info['calib']
-    lines = []
-    for key in ('P0', 'P1', 'P2', 'P3', 'R0_rect', 'Tr_velo_to_cam',
-                'Tr_imu_to_velo'):
-        mat = calib[key][:3, :3] if key == 'R0_rect' else calib[key][:3]
-        lines.append(f'{key}: ' + ' '.join(f'{v:.12e}' for v in mat.ravel()))
-    (root / 'calib.txt').write_text('\n'.join(lines) + '\n')
+    (root / 'calib.txt').write_text(format_calib(info['calib']))
     annos = info['annos']
-    rows = []
-    for i, name in enumerate(annos['name']):
-        length, height, width = annos['dimensions'][i]
-        values = [
-            annos['truncated'][i], annos['occluded'][i], annos['alpha'][i],
-            *annos['bbox'][i], height, width, length, *annos['location'][i],
-            annos['rotation_y'][i]
-        ]
-        rows.append(name + ' ' + ' '.join(f'{v:.4f}' for v in values))
-    (root / 'label.txt').write_text('\n'.join(rows) + '\n')
+    (root / 'label.txt').write_text(format_label(annos))
     return dict(
         calib=root / 'calib.txt',
         label=root / 'label.txt',

@@ -262,3 +262,32 @@ def test_read_label_rejects_non_positive_dimensions(tmp_path, column, value):
     annos = read_label(valid)
     assert annos['name'][2] == 'DontCare'
     np.testing.assert_array_equal(annos['dimensions'][2], [-1, -1, -1])
+
+
+def test_format_calib_and_label_round_trip(tmp_path):
+    """Catches a writer that reorders KITTI's columns (``h w l`` in the file,
+    ``l h w`` in ``annos``), drops a key or rounds a value: what
+    ``format_calib`` / ``format_label`` write reads back identically."""
+    from dfm.datasets.converters.kitti_io import format_calib, format_label
+
+    rng = np.random.default_rng(0)
+    calib = {key: np.eye(4) for key in ('R0_rect', 'Tr_velo_to_cam')}
+    calib['Tr_velo_to_cam'][:3, 3] = [0.27, -0.08, -0.06]
+    for key in ('P0', 'P1', 'P2', 'P3', 'Tr_imu_to_velo'):
+        calib[key] = np.vstack([rng.random((3, 4)) + 0.5, [0, 0, 0, 1]])
+    path = tmp_path / 'calib.txt'
+    path.write_text(format_calib(calib))
+    back = read_calib(path)
+    for key, value in calib.items():
+        np.testing.assert_array_equal(back[key], value, err_msg=key)
+    label = tmp_path / 'label.txt'
+    label.write_text('Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 '
+                     '3.64 -0.65 1.71 46.70 -1.59\n'
+                     'Pedestrian 0.31 2 0.25 10.5 20.25 30.75 40.125 1.75 '
+                     '0.6 0.8 1.0 1.5 8.25 0.125\n')
+    annos = read_label(label)
+    label_back = tmp_path / 'label_back.txt'
+    label_back.write_text(format_label(annos))
+    again = read_label(label_back)
+    for key, value in annos.items():
+        np.testing.assert_array_equal(again[key], value, err_msg=key)

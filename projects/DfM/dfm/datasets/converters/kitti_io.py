@@ -377,3 +377,51 @@ def read_velodyne(path: PathLike, num_features: int = 4) -> np.ndarray:
         raise ValueError(f'{path}: {raw.size} float32 values is not a '
                          f'multiple of {num_features} (x, y, z, r)')
     return raw.reshape(-1, num_features)
+
+
+def format_calib(calib: Dict[str, np.ndarray]) -> str:
+    """The text of a KITTI calibration file (the inverse of
+    :func:`read_calib`; values written losslessly).
+
+    Args:
+        calib: ``P0``..``P3``, ``R0_rect``, ``Tr_velo_to_cam``,
+            ``Tr_imu_to_velo``, each ``(3, 3)``/``(3, 4)`` or padded
+            ``(4, 4)`` (as :func:`read_calib` and the info files hold them).
+
+    Returns:
+        str: ``KEY: values`` lines.
+    """
+    lines = []
+    for key, (rows, cols) in CALIB_SHAPES.items():
+        mat = np.asarray(calib[key], dtype=np.float64)[:rows, :cols]
+        lines.append(f'{key}: ' +
+                     ' '.join(repr(float(v)) for v in mat.ravel()))
+    return '\n'.join(lines) + '\n'
+
+
+def format_label(annos: Dict[str, np.ndarray]) -> str:
+    """The text of a KITTI ``label_2`` file from mmdet3d's v1 ``annos``
+    (the inverse of :func:`read_label`).
+
+    Args:
+        annos: ``name``, ``truncated``, ``occluded``, ``alpha``, ``bbox``
+            (M, 4), ``dimensions`` (M, 3) as ``(l, h, w)``, ``location`` (M,
+            3), ``rotation_y``.
+
+    Returns:
+        str: one line per object (KITTI's column order, ``h w l``).
+    """
+    rows = []
+    for i, name in enumerate(annos['name']):
+        length, height, width = annos['dimensions'][i]
+        values = [
+            float(annos['truncated'][i]),
+            int(annos['occluded'][i]),
+            float(annos['alpha'][i]), *(float(v) for v in annos['bbox'][i]),
+            float(height),
+            float(width),
+            float(length), *(float(v) for v in annos['location'][i]),
+            float(annos['rotation_y'][i])
+        ]
+        rows.append(' '.join([str(name)] + [repr(v) for v in values]))
+    return '\n'.join(rows) + '\n'
