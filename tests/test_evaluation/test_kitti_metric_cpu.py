@@ -114,11 +114,8 @@ def lidar_predictions(instances: list,
     return pred
 
 
-@pytest.fixture(scope='module')
-def kitti_split(tmp_path_factory):
-    assert install_cpu_rotate_iou() is True or torch.cuda.is_available()
-    data_list = make_split(np.random.default_rng(0))
-    ann_file = tmp_path_factory.mktemp('kitti') / 'kitti_infos_val.pkl'
+def dump_split(data_list: list, ann_file: str) -> None:
+    """An mmdet3d v2 KITTI info file of ``data_list``."""
     dump(
         dict(
             metainfo=dict(
@@ -128,7 +125,15 @@ def kitti_split(tmp_path_factory):
                 },
                 dataset='kitti',
                 info_version='1.1'),
-            data_list=data_list), str(ann_file))
+            data_list=data_list), ann_file)
+
+
+@pytest.fixture(scope='module')
+def kitti_split(tmp_path_factory):
+    assert install_cpu_rotate_iou() is True or torch.cuda.is_available()
+    data_list = make_split(np.random.default_rng(0))
+    ann_file = tmp_path_factory.mktemp('kitti') / 'kitti_infos_val.pkl'
+    dump_split(data_list, str(ann_file))
     return str(ann_file), data_list
 
 
@@ -220,16 +225,7 @@ def test_cpu_overlap_info_line_once_at_first_evaluation(
     logger.addHandler(handler)
     data_list = kitti_split[1][:2]
     ann_file = str(tmp_path / 'kitti_infos_val.pkl')
-    dump(
-        dict(
-            metainfo=dict(
-                categories={
-                    name: i
-                    for i, name in enumerate(CLASSES)
-                },
-                dataset='kitti',
-                info_version='1.1'),
-            data_list=data_list), ann_file)
+    dump_split(data_list, ann_file)
     try:
         # what ``import dfm`` runs: a fresh install (mmdet3d's module not
         # yet replaced) logs nothing
