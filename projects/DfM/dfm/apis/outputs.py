@@ -12,7 +12,7 @@ import torch
 from mmdet3d.structures import CameraInstance3DBoxes
 
 from ..geometry.box_frames import boxes_3d_to_2d
-from ..visualization.drawing import map_to_original_image
+from ..visualization.image_geometry import map_to_original_image
 
 #: Field order of the JSON ``bboxes_3d`` rows.
 BOX_3D_FIELDS = ('x', 'y', 'z', 'l', 'h', 'w', 'yaw')

@@ -2,7 +2,7 @@
 by score with its 3D IoU and centre error, and the absolute depth error on
 the LiDAR pixels. These numbers are printed on the DfM pictures and written
 to the per-frame JSON of the inferencer."""
-from typing import Dict, Optional
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
@@ -104,3 +104,13 @@ def depth_abs_error(
         median_m=float(np.median(error[valid]))
         if valid.any() else float('nan'),
         num_pixels=int(valid.sum()))
+
+
+def match_tags(matches: Dict[str, np.ndarray]) -> List[str]:
+    """``IoU 0.42 | 0.8 m`` (3D IoU and centre error) per matched
+    prediction of :func:`match_boxes`, ``no GT`` for the others."""
+    return [
+        f'IoU {iou:.2f} | {error:.1f} m' if index >= 0 else 'no GT'
+        for index, iou, error in zip(matches['gt_index'], matches['iou_3d'],
+                                     matches['centre_error_m'])
+    ]

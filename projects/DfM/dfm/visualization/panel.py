@@ -18,7 +18,7 @@ from typing import Optional, Sequence, Tuple, Union
 import cv2
 import numpy as np
 
-from .drawing import put_text
+from .legends import put_text
 
 #: Colour (RGB) of the title strips and of the tiles of missing pictures.
 TITLE_RGB = (32, 32, 32)

@@ -46,6 +46,11 @@ _MAX_OCCLUSION = (0, 1, 2)
 _MAX_TRUNCATION = (0.15, 0.3, 0.5)
 
 
+def kitti_split_dir(training: bool) -> str:
+    """``training`` or ``testing``: the folder of a KITTI split's files."""
+    return 'training' if training else 'testing'
+
+
 def _require_file(path: PathLike, what: str) -> Path:
     path = Path(path)
     if not path.is_file():
