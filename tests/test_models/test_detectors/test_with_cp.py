@@ -53,7 +53,8 @@ def test_checkpointed_gradients_equal_plain_ones():
 def test_every_heavy_stage_is_checkpointed():
     """Catches the detector's switch not reaching a part: with
     ``with_cp=True`` the backbone blocks, both aggregation paths, the depth
-    head and the BEV hourglass are checkpointed."""
+    head and the BEV hourglass are checkpointed (the detector itself
+    checkpoints the neck, the fusion and the lifting)."""
     from frozen_reference import TINY_CONFIG
     from mmdet3d.registry import MODELS
     from mmengine.config import Config

@@ -292,8 +292,9 @@ class AggregationPath3D(BaseModule):
             invariant, works on CPU and in distributed runs).
         act_cfg: activation config (mmcv).
         with_cp: recompute the activations of the stem + residual block and
-            of the hourglass in the backward pass instead of keeping them
-            (activation checkpointing; less memory, one more forward).
+            of the hourglass + output convolution in the backward pass
+            instead of keeping them (activation checkpointing; less memory,
+            one more forward).
     """
 
     def __init__(self,
@@ -332,11 +333,13 @@ class AggregationPath3D(BaseModule):
             ``(B, out_channels, D, h, w)``.
         """
         x = maybe_checkpoint(self._stem_block, inputs, enabled=self.with_cp)
-        x = x + maybe_checkpoint(self.hourglass, x, enabled=self.with_cp)
-        return self.out_conv(x)
+        return maybe_checkpoint(self._refine, x, enabled=self.with_cp)
 
     def _stem_block(self, inputs: VolumeInput) -> Tensor:
         return self.res_block(self.stem(inputs))
+
+    def _refine(self, x: Tensor) -> Tensor:
+        return self.out_conv(x + self.hourglass(x))
 
 
 @MODELS.register_module()

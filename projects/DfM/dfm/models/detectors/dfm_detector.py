@@ -15,6 +15,7 @@ pose, identity placeholder) is left out of the cost volume's average at
 every depth. The depth discretization (``model.depth_bins``) and the
 channel counts between the parts are set once here (``part_configs``).
 """
+from functools import partial
 from typing import Dict, Optional
 
 import torch
@@ -55,9 +56,9 @@ class DfMDetector(Base3DDetector):
         aux_2d_head (dict, optional): ``DfMATSSHead`` on the current frame's
             semantic pyramid, trained on the projected 3D boxes.
         with_cp (bool): Activation checkpointing of the heavy stages
-            (backbone blocks, each path's stem and hourglass, the fine depth
-            loss, lifting + voxel convs, BEV hourglass): same gradients,
-            less memory, about one more forward. Defaults to False.
+            (backbone blocks, neck, each 3D path, fusion, fine depth loss,
+            lifting + voxel convs, BEV hourglass): same gradients, less
+            memory, about one more forward. Defaults to False.
         train_cfg (dict, optional): Training config of ``bbox_head``.
         test_cfg (dict, optional): Test config of ``bbox_head`` (NMS).
         data_preprocessor (dict, optional): e.g. ``Det3DDataPreprocessor``.
@@ -184,7 +185,8 @@ class DfMDetector(Base3DDetector):
             stereo_in = (geo[:, 0], warped)
         mono_in = geo[:, 0] if self.aggregation.mono_path is not None else None
         p_mono, p_stereo = self.aggregation(mono_in, stereo_in)
-        p_fuse, fusion_weight = self.fusion(p_mono, p_stereo)
+        p_fuse, fusion_weight = maybe_checkpoint(
+            self.fusion, p_mono, p_stereo, enabled=self.with_cp)
         depth_logits = self.depth_head(p_fuse)
         depth_prob = self.depth_head.coarse_distribution(depth_logits)
 
@@ -220,12 +222,15 @@ class DfMDetector(Base3DDetector):
         batch, run = frames.shape[0], 1 if cached is not None else \
             frames.shape[1]
         backbone_feats = self.backbone(frames[:, :run].flatten(0, 1))
-        feats = self.neck(
+        feats = maybe_checkpoint(
+            partial(
+                self.neck,
+                outputs=['geo', 'sem'] +
+                (['sem_pyramid'] if self.aux_2d_head is not None else []),
+                semantic_index=None if run == 1 else torch.arange(
+                    0, batch * run, run, device=frames.device)),
             [frames[:, :run].flatten(0, 1), *backbone_feats],
-            outputs=['geo', 'sem'] +
-            (['sem_pyramid'] if self.aux_2d_head is not None else []),
-            semantic_index=None if run == 1 else torch.arange(
-                0, batch * run, run, device=frames.device))
+            enabled=self.with_cp)
         feats['geo'] = feats['geo'].unflatten(0, (batch, run))
         feats['last_stage'] = backbone_feats[-1].unflatten(0, (batch, run))
         for key in ('geo', 'last_stage') if cached is not None else ():
