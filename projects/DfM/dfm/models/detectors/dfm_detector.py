@@ -9,11 +9,9 @@ prediction) -> temporal cost volume -> dual-path 3D aggregation, mono/stereo
 fusion, depth head -> lifting of ``concat(sem x depth, P_geo)`` to voxels,
 height into channels, BEV hourglass -> anchor head.
 
-A static camera gives a stereo volume without depth signal (the fusion can
-fall back on the monocular path); a ``pose_valid=False`` frame (unknown
-pose, identity placeholder) is left out of the cost volume's average at
-every depth. The depth discretization (``model.depth_bins``) and the
-channel counts between the parts are set once here (``part_configs``).
+A static camera gives a stereo volume without depth signal; a
+``pose_valid=False`` frame is left out of the cost volume's average. The
+depth bins and the channel counts between the parts are set once here.
 """
 from functools import partial
 from typing import Dict, Optional
@@ -150,12 +148,11 @@ class DfMDetector(Base3DDetector):
             batch_data_samples (list[Det3DDataSample]): Per-sample metainfo.
 
         Returns:
-            dict: ``bev`` (B, C_bev, ny, nx), ``depth_logits`` and
-            ``depth_prob`` (B, D, h, w), ``fusion_weight`` (B, D, h, w) or
-            None, ``p_mono`` / ``p_stereo`` (B, C_p, D, h, w) or None,
-            ``sem_pyramid`` or None, ``frame_feats`` (the current frame's
-            ``geo`` and ``last_stage``, (B, 1, ...), for the next step of a
-            video), ``pose`` or None, ``img_hw`` and ``geometry``.
+            dict: ``bev`` (B, C_bev, ny, nx), ``depth_logits``,
+            ``depth_prob`` and ``fusion_weight`` (B, D, h, w), ``p_mono`` /
+            ``p_stereo`` (B, C_p, D, h, w), ``sem_pyramid``, ``frame_feats``
+            (the current frame's, (B, 1, ...), for the next step of a
+            video), ``pose``, ``img_hw`` and ``geometry``.
         """
         imgs = batch_inputs_dict.get('imgs')
         check_multi_frame_inputs(imgs, len(batch_data_samples),
@@ -252,12 +249,8 @@ class DfMDetector(Base3DDetector):
 
     def loss(self, batch_inputs_dict: dict, batch_data_samples: SampleList,
              **kwargs) -> dict:
-        """Losses of a batch.
-
-        Returns:
-            dict: ``loss_depth``, the 3D head's losses (lists over levels),
-            the auxiliary head's (``*_2d``) and the pose head's.
-        """
+        """Losses of a batch: ``loss_depth``, the 3D head's (lists over
+        levels), the auxiliary head's (``*_2d``) and the pose head's."""
         feats = self.extract_feat(batch_inputs_dict, batch_data_samples)
         losses = dict(
             self.depth_head.loss(feats['depth_logits'], batch_data_samples,
