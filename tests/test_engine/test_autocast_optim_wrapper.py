@@ -11,7 +11,7 @@ import dfm.models.cost_volume.temporal_cost_volume as cost_volume_module
 
 def test_bf16_training_step_keeps_the_float32_islands(monkeypatch):
     """Catches autocast leaking into the plane-sweep grid, the voxel
-    sampling, the height-strided voxel conv or the losses (non-finite or
+    sampling, the 3D convolutions (CPU) or the losses (non-finite or
     bfloat16 losses), and a wrapper that does not autocast at all (backbone
     features stay float32)."""
     init_default_scope('mmdet3d')
@@ -34,19 +34,22 @@ def test_bf16_training_step_keeps_the_float32_islands(monkeypatch):
         lambda m, i, o: dtypes.__setitem__('backbone', o[-1].dtype))
     model.voxel_lifting.register_forward_hook(
         lambda m, i, o: dtypes.__setitem__('voxels', o.dtype))
-    model.voxel_to_bev.down.register_forward_hook(
-        lambda m, i, o: dtypes.__setitem__('height-strided conv', o.dtype))
+    model.aggregation.stereo_path.register_forward_hook(
+        lambda m, i, o: dtypes.__setitem__('3D path', o.dtype))
+    model.voxel_to_bev.register_forward_hook(
+        lambda m, i, o: dtypes.__setitem__('voxel convs', o.dtype))
     imgs, samples = build_samples(1, torch.Generator().manual_seed(7))
     before = [p.detach().clone() for p in model.parameters()]
     log_vars = model.train_step(
         dict(inputs=dict(img=list(imgs)), data_samples=samples), optim_wrapper)
-    # the height-strided 3D conv stays float32: oneDNN's bfloat16
-    # backward-weights of it corrupts the heap on CPU (torch 2.13)
+    # the 3D convs stay float32 on the CPU: oneDNN's bfloat16 Conv3d
+    # backward corrupts the heap on the paper's volumes (torch 2.13)
     assert dtypes == {
         'backbone': torch.bfloat16,
         'plane-sweep grid': torch.float32,
         'voxels': torch.float32,
-        'height-strided conv': torch.float32
+        '3D path': torch.float32,
+        'voxel convs': torch.float32
     }
     for name, value in log_vars.items():
         assert torch.isfinite(torch.as_tensor(value)).all(), name

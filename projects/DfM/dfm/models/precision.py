@@ -26,3 +26,23 @@ def at_least_float32(tensor: torch.Tensor) -> torch.Tensor:
     if tensor.dtype in (torch.float16, torch.bfloat16):
         return tensor.float()
     return tensor
+
+
+@contextmanager
+def conv3d_precision(device: torch.device):
+    """The block's 3D convolutions in float32 on the CPU (autocast off
+    there), in the autocast dtype elsewhere: oneDNN's bfloat16 backward of
+    ``Conv3d`` on DfM's large volumes corrupts the heap with torch 2.13 on
+    CPU (``free(): invalid next size`` / ``double free`` in
+    ``mkldnn_convolution_backward_weights``; the voxel convs of the lean and
+    paper configs). Feed the block's inputs through
+    :func:`at_least_float32`.
+
+    Args:
+        device (torch.device): The device of the block's tensors.
+    """
+    if device.type == 'cpu':
+        with torch.autocast(device_type='cpu', enabled=False):
+            yield
+    else:
+        yield

@@ -15,6 +15,7 @@ from mmengine.model import BaseModule
 from torch import Tensor, nn
 
 from ..activation_checkpoint import maybe_checkpoint
+from ..precision import at_least_float32, conv3d_precision
 
 VolumeInput = Union[Tensor, Tuple[Tensor, Tensor]]
 
@@ -332,8 +333,16 @@ class AggregationPath3D(BaseModule):
         Returns:
             ``(B, out_channels, D, h, w)``.
         """
-        x = maybe_checkpoint(self._stem_block, inputs, enabled=self.with_cp)
-        return maybe_checkpoint(self._refine, x, enabled=self.with_cp)
+        if isinstance(inputs, Tensor):
+            inputs = at_least_float32(inputs)
+        else:
+            inputs = tuple(at_least_float32(t) for t in inputs)
+        device = inputs.device if isinstance(inputs, Tensor) else \
+            inputs[0].device
+        with conv3d_precision(device):
+            x = maybe_checkpoint(
+                self._stem_block, inputs, enabled=self.with_cp)
+            return maybe_checkpoint(self._refine, x, enabled=self.with_cp)
 
     def _stem_block(self, inputs: VolumeInput) -> Tensor:
         return self.res_block(self.stem(inputs))

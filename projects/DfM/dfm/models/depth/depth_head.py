@@ -33,7 +33,7 @@ from torch import Tensor, nn
 from dfm.geometry.depth_bins import depth_bin_centers
 from dfm.structures import stack_pixel_maps
 from ..activation_checkpoint import maybe_checkpoint
-from ..precision import at_least_float32, autocast_disabled
+from ..precision import at_least_float32, autocast_disabled, conv3d_precision
 
 
 def interpolate_depth_bins(volume: Tensor, num_bins: int) -> Tensor:
@@ -226,7 +226,8 @@ class DfMDepthHead(BaseModule):
         if fused.dim() != 5 or fused.shape[2] != self.num_coarse_bins:
             raise ValueError(f'expected (B, C, {self.num_coarse_bins}, h, w),'
                              f' got {tuple(fused.shape)}')
-        return self.conv(fused).squeeze(1)
+        with conv3d_precision(fused.device):
+            return self.conv(at_least_float32(fused)).squeeze(1)
 
     @staticmethod
     def coarse_distribution(coarse_logits: Tensor) -> Tensor:

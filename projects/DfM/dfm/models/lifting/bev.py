@@ -6,7 +6,7 @@ from mmdet3d.registry import MODELS
 from torch import Tensor, nn
 
 from ..activation_checkpoint import maybe_checkpoint
-from ..precision import at_least_float32, autocast_disabled
+from ..precision import at_least_float32, conv3d_precision
 
 
 @MODELS.register_module()
@@ -59,14 +59,8 @@ class VoxelToBEV(nn.Module):
         Returns:
             ``(B, C' * nz / height_stride, ny, nx)`` BEV features.
         """
-        x = self.conv(voxels)
-        # the height-strided 3D conv stays float32 under mixed precision:
-        # oneDNN's bfloat16 backward-weights of this conv (stride (2, 1, 1))
-        # corrupts the heap with torch 2.13 on CPU (free(): invalid next size
-        # in mkldnn_convolution_backward_weights, seen with the lean and
-        # paper configs)
-        with autocast_disabled(x.device):
-            x = self.down(at_least_float32(x))
+        with conv3d_precision(voxels.device):
+            x = self.down(self.conv(at_least_float32(voxels)))
         batch, channels, height, ny, nx = x.shape
         return x.reshape(batch, channels * height, ny, nx)
 
