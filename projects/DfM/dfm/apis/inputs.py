@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from ..geometry import check_cam2img, check_rigid, relative_pose
+from ..utils.text_io import read_utf8_text
 
 PathLike = Union[str, Path]
 
@@ -63,21 +64,9 @@ def _numbers(text: str, path: Path) -> List[List[float]]:
     return rows
 
 
-def _read_text(path: Path) -> str:
-    """UTF-8 text of ``path``; a binary file raises a ``ValueError`` naming
-    it (instead of a bare codec error)."""
-    try:
-        return path.read_text(encoding='utf-8')
-    except UnicodeDecodeError as err:
-        raise ValueError(f'{path}: not a UTF-8 text file (byte '
-                         f'0x{err.object[err.start]:02x} at offset '
-                         f'{err.start}); expected numbers or JSON in '
-                         'text form') from None
-
-
 def _load_json(path: Path):
     try:
-        return json.loads(_read_text(path))
+        return json.loads(read_utf8_text(path, 'numbers or JSON'))
     except json.JSONDecodeError as err:
         raise ValueError(f'{path}: not valid JSON ({err})') from None
 
@@ -141,7 +130,7 @@ def read_cam2img(path: PathLike, calib_key: str = 'P2') -> np.ndarray:
             pinhole projection (see :func:`as_cam2img`).
     """
     path = _require_file(path, 'calibration file')
-    text = _read_text(path)
+    text = read_utf8_text(path, 'numbers or JSON')
     if path.suffix.lower() == '.json':
         data = _load_json(path)
         if isinstance(data, dict):
@@ -274,7 +263,7 @@ def read_pose_file(path: PathLike) -> Tuple[str, np.ndarray]:
         return 'cur2prev', as_cur2prev(mats,
                                        1 if mats.ndim == 2 else len(mats),
                                        str(path))
-    rows = _numbers(_read_text(path), path)
+    rows = _numbers(read_utf8_text(path, 'numbers or JSON'), path)
     widths = {len(r) for r in rows}
     if widths == {12}:
         return 'cam2global', _pose_lines(rows, path)

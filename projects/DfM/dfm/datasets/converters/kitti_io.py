@@ -26,6 +26,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from dfm.geometry import check_rigid
+from dfm.utils.text_io import read_utf8_text
 
 PathLike = Union[str, Path]
 
@@ -58,18 +59,6 @@ def _require_file(path: PathLike, what: str) -> Path:
     return path
 
 
-def _read_text(path: Path, what: str) -> str:
-    """The UTF-8 text of ``path``; a binary or otherwise non-UTF-8 file
-    raises a ``ValueError`` naming it (instead of a bare codec error)."""
-    try:
-        return path.read_text(encoding='utf-8')
-    except UnicodeDecodeError as err:
-        raise ValueError(f'{path}: not a UTF-8 text file (byte '
-                         f'0x{err.object[err.start]:02x} at offset '
-                         f'{err.start}); expected a KITTI {what} in text '
-                         'form') from None
-
-
 def _to_4x4(mat: np.ndarray) -> np.ndarray:
     out = np.eye(4, dtype=np.float64)
     out[:mat.shape[0], :mat.shape[1]] = mat
@@ -97,7 +86,7 @@ def read_calib(path: PathLike) -> Dict[str, np.ndarray]:
     path = _require_file(path, 'calibration file')
     values: Dict[str, np.ndarray] = {}
     for line_no, line in enumerate(
-            _read_text(path, 'calibration file').splitlines(), 1):
+            read_utf8_text(path, 'a KITTI calibration file').splitlines(), 1):
         if not line.strip():
             continue
         key, sep, rest = line.partition(':')
@@ -168,7 +157,7 @@ def read_label(path: PathLike) -> Dict[str, np.ndarray]:
     rows: List[List[str]] = []
     line_nos: List[int] = []
     for line_no, line in enumerate(
-            _read_text(path, 'label file').splitlines(), 1):
+            read_utf8_text(path, 'a KITTI label file').splitlines(), 1):
         fields = line.split()
         if not fields:
             continue
@@ -251,7 +240,7 @@ def read_image_set(path: PathLike) -> List[int]:
     path = _require_file(path, 'split file')
     ids = []
     for line_no, line in enumerate(
-            _read_text(path, 'split file').splitlines(), 1):
+            read_utf8_text(path, 'a KITTI split file').splitlines(), 1):
         text = line.strip()
         if not text:
             continue
@@ -286,7 +275,7 @@ def read_raw_mapping(mapping_path: PathLike,
     mapping_path = _require_file(mapping_path, 'raw mapping file')
     rand_path = _require_file(rand_path, 'raw mapping permutation')
     lines = []
-    mapping_text = _read_text(mapping_path, 'raw mapping file')
+    mapping_text = read_utf8_text(mapping_path, 'a KITTI raw mapping file')
     for line_no, line in enumerate(mapping_text.splitlines(), 1):
         fields = line.split()
         if not fields:
@@ -295,7 +284,7 @@ def read_raw_mapping(mapping_path: PathLike,
             raise ValueError(f'{mapping_path}:{line_no}: expected '
                              f'"date drive frame", got {line.strip()!r}')
         lines.append((fields[1], int(fields[2])))
-    rand_text = _read_text(rand_path, 'raw mapping permutation')
+    rand_text = read_utf8_text(rand_path, 'a KITTI raw mapping permutation')
     entries = [e.strip() for e in rand_text.split(',')]
     entries = [e for e in entries if e]
     if not all(e.isdigit() for e in entries):
@@ -327,7 +316,7 @@ def read_poses(path: PathLike) -> np.ndarray:
     path = _require_file(path, 'pose file')
     rows = []
     for line_no, line in enumerate(
-            _read_text(path, 'pose file').splitlines(), 1):
+            read_utf8_text(path, 'a KITTI pose file').splitlines(), 1):
         fields = line.split()
         if len(fields) != 12:
             raise ValueError(f'{path}:{line_no}: expected 12 values (a '
