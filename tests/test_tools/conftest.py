@@ -42,6 +42,18 @@ def _tool_main(name: str):
     return module.main
 
 
+@pytest.fixture(scope='session')
+def tool_main() -> Callable:
+    """``tool_main(NAME)``: the ``main`` of ``tools/NAME.py``."""
+    return _tool_main
+
+
+@pytest.fixture(scope='session')
+def demo_main() -> Callable:
+    """``main`` of ``tools/demo.py``."""
+    return _tool_main('demo')
+
+
 def data_options(root: Path) -> List[str]:
     """``--cfg-options`` pointing a synthetic config at the tree ``root``."""
     root = f'{root}/'

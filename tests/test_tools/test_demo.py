@@ -2,7 +2,6 @@
 with every output checked, a folder processed as a sequence, and the errors
 of bad inputs (exit code 2 and a message naming the problem)."""
 import copy
-import importlib.util
 import json
 import pickle
 import re
@@ -30,15 +29,6 @@ ALL_BOXES = ['--score-thr', '0', '--cfg-options', 'model.test_cfg.score_thr=0']
 SMALL_P2 = [[144.30754, 0.0, 121.81186, 8.971456],
             [0.0, 144.30754, 34.4708, 0.04327582],
             [0.0, 0.0, 1.0, 0.002745884]]
-
-
-@pytest.fixture(scope='module')
-def demo_main():
-    spec = importlib.util.spec_from_file_location('dfm_tools_demo',
-                                                  REPO / 'tools' / 'demo.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.main
 
 
 @pytest.fixture(scope='module')

@@ -4,7 +4,6 @@ its time per frame with the feature cache on (default) or off, and a video
 file runs as the folder of its frames; the
 real shared KITTI pair with its labels and LiDAR gives the depth-error
 picture and the matching in the JSON."""
-import importlib.util
 import json
 import pickle
 from pathlib import Path
@@ -27,15 +26,6 @@ SOME_BOXES = [
 SMALL_P2 = [[144.30754, 0.0, 121.81186, 8.971456],
             [0.0, 144.30754, 34.4708, 0.04327582],
             [0.0, 0.0, 1.0, 0.002745884]]
-
-
-@pytest.fixture(scope='module')
-def demo_main():
-    spec = importlib.util.spec_from_file_location('dfm_tools_demo_seq',
-                                                  REPO / 'tools' / 'demo.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.main
 
 
 def _count_frames(path: Path) -> int:

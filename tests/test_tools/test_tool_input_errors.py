@@ -1,7 +1,6 @@
 """Bad files given to tools/train.py, tools/test.py and tools/demo.py: one
 stderr line naming the file and what was expected, before any model,
 runner or config dump (the tools' ``main`` run in-process)."""
-import importlib.util
 from pathlib import Path
 
 import pytest
@@ -15,14 +14,6 @@ CONFIG = REPO / 'configs' / 'dfm' / 'dfm_tiny_1xb1-2iter_synthetic-quick.py'
 SMALL_P2 = ('144.30754 0.0 121.81186 8.971456\n'
             '0.0 144.30754 34.4708 0.04327582\n'
             '0.0 0.0 1.0 0.002745884\n')
-
-
-def _tool_main(name: str):
-    spec = importlib.util.spec_from_file_location(
-        f'dfm_tools_{name}_errors', REPO / 'tools' / f'{name}.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.main
 
 
 @pytest.fixture
@@ -53,13 +44,13 @@ def _one_error_line(capsys, tool: str) -> str:
 
 
 @pytest.mark.parametrize('tool', ['train', 'test'])
-def test_config_not_found(tool, tmp_path, capsys, monkeypatch):
+def test_config_not_found(tool, tmp_path, capsys, monkeypatch, tool_main):
     """A config path typo gave a 13-line traceback ending in
     FileNotFoundError; it must be one line naming the path."""
     monkeypatch.setenv('LOCAL_RANK', '0')
     missing = tmp_path / 'dfm_tiny_typo.py'
     args = [str(missing)] + ([] if tool == 'train' else ['ckpt.pth'])
-    assert _tool_main(tool)(args) == 2
+    assert tool_main(tool)(args) == 2
     assert _one_error_line(capsys, tool) == (
         f'config file not found: {missing} (expected a Python config such '
         'as configs/dfm/dfm_tiny_1xb2-24e_synthetic.py)')
@@ -76,7 +67,7 @@ def test_config_not_found(tool, tmp_path, capsys, monkeypatch):
 ])
 @pytest.mark.parametrize('tool', ['train', 'test'])
 def test_unreadable_checkpoint(tool, case, message, checkpoints, capsys,
-                               monkeypatch):
+                               tool_main, monkeypatch):
     """``--resume`` from a truncated checkpoint dumped the 860-line config,
     then a 31-line traceback: train --resume and test CHECKPOINT must say
     in one line, before building the runner, which file is broken."""
@@ -84,7 +75,7 @@ def test_unreadable_checkpoint(tool, case, message, checkpoints, capsys,
     path = checkpoints[case]
     args = [str(CONFIG)]
     args += ['--resume', str(path)] if tool == 'train' else [str(path)]
-    assert _tool_main(tool)(args) == 2
+    assert tool_main(tool)(args) == 2
     line = _one_error_line(capsys, tool)
     what = '--resume checkpoint' if tool == 'train' else 'checkpoint'
     assert line == f'{what} {path}{message}'
@@ -106,7 +97,7 @@ def test_checkpoint_check_accepts_real_checkpoints(checkpoints, tmp_path):
 
 
 @pytest.mark.parametrize('which', [0, 1])
-def test_demo_empty_image(which, tmp_path, capsys):
+def test_demo_empty_image(which, tmp_path, capsys, tool_main):
     """A 0-byte PNG (current or preceding) gave a deep ``cv2.error ...
     !buf.empty()`` traceback; the demo must say which image is empty."""
     images = [tmp_path / 'cur.png', tmp_path / 'prev.png']
@@ -117,7 +108,7 @@ def test_demo_empty_image(which, tmp_path, capsys):
     images[which].write_bytes(b'')
     calib = tmp_path / 'p2.txt'
     calib.write_text(SMALL_P2)
-    code = _tool_main('demo')([
+    code = tool_main('demo')([
         *map(str, images), '--cam2img',
         str(calib), '--config',
         str(CONFIG), '--checkpoint',
