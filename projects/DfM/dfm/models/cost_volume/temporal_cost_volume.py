@@ -155,11 +155,12 @@ class TemporalCostVolume(BaseModule):
             if tuple(frame_valid.shape) != expected:
                 raise ValueError(f'frame_valid: expected {expected} (batch, '
                                  f'frames), got {tuple(frame_valid.shape)}')
-            valid = valid & frame_valid.to(valid.device)[:, :, None, None,
-                                                         None]
-            weight = valid.unsqueeze(2).to(warped.dtype)  # (B, N, 1, D, h, w)
-            count = weight.sum(dim=1).clamp(min=1)
-            return (warped * weight).sum(dim=1) / count, valid.any(dim=1)
+            frame_valid = frame_valid.to(valid.device)
+            valid = valid & frame_valid[:, :, None, None, None]
+            # the warped features are already exactly 0 where the
+            # reprojection is invalid: zero the left-out frames too
+            warped = warped * frame_valid[:, :, None, None, None, None].to(
+                warped.dtype)
         if warped.shape[1] == 1:
             return warped[:, 0], valid[:, 0]
         count = valid.sum(dim=1)  # (B, D, h, w)
