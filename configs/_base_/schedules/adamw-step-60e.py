@@ -1,10 +1,16 @@
-# The paper's schedule: AdamW (0.9, 0.999), weight decay 1e-4, lr 1e-3 for
-# 50 epochs then 1e-4, 60 epochs, no warm-up; total batch 8 (8 GPUs x 1).
+# The paper's schedule (the authors' release): AdamW (0.9, 0.999), weight
+# decay 1e-4, gradients clipped to norm 35; a half-cosine warm-up from
+# 0.1 x lr over the first 464 iterations (one epoch of the 3712 KITTI train
+# frames at total batch 8), then lr 1e-3 for 50 epochs and 1e-4 for the last
+# 10; total batch 8 (8 GPUs x 1).
 lr = 1e-3
 optim_wrapper = dict(
     type='OptimWrapper',
     optimizer=dict(type='AdamW', lr=lr, betas=(0.9, 0.999), weight_decay=1e-4),
     clip_grad=dict(max_norm=35, norm_type=2))
+# The two factors multiply (the authors' hook scales the step schedule's lr
+# during the warm-up); the step schedule comes first, so param_scheduler.0
+# is the step schedule in every DfM config.
 param_scheduler = [
     dict(
         type='MultiStepLR',
@@ -12,7 +18,15 @@ param_scheduler = [
         end=60,
         by_epoch=True,
         milestones=[50],
-        gamma=0.1)
+        gamma=0.1),
+    # iteration t < 464: x (0.1 + 0.9 (1 - cos(pi t / 464)) / 2), then x 1
+    # (the factor reaches 1 at step end - 1 = 464: end = 464 + 1)
+    dict(
+        type='CosineWarmupLR',
+        start_factor=0.1,
+        begin=0,
+        end=465,
+        by_epoch=False)
 ]
 
 train_cfg = dict(type='EpochBasedTrainLoop', max_epochs=60, val_interval=5)

@@ -1,5 +1,6 @@
 """Training-loop parts registered in mmengine's registries (through
 mmdet3d's)."""
 from .autocast_optim_wrapper import AutocastOptimWrapper
+from .cosine_warmup_lr import CosineWarmupLR, cosine_warmup_factor
 
-__all__ = ['AutocastOptimWrapper']
+__all__ = ['AutocastOptimWrapper', 'CosineWarmupLR', 'cosine_warmup_factor']
