@@ -394,3 +394,50 @@ def test_numpy_pose_inputs_are_float64():
     cams32 = [np.asarray(cams[0].numpy(), dtype=np.float32)]
     warped, valid = neck.warp(prev, cams32, [poses[0].numpy()])
     assert valid.all() and torch.isfinite(warped).all()
+
+
+def test_full_resolution_source_equals_stride_source_on_affine_features():
+    """``source_stride=1`` reads the preceding features from the stride-1
+    map at the reprojected image position; ``source_stride=4`` reads the
+    stride-4 map. For features affine in the image coordinates both are
+    exact samples of the same function, so the volumes agree (float64), at
+    the volume's stride-4 size, with the same validity inside the image.
+
+    Catches a source map read at volume-pixel coordinates (off by the
+    stride ratio) or a validity limit in the wrong pixels."""
+    full_hw, stride = (24, 40), 4
+    cam = P2.clone()
+    cam[0, 0] = cam[1, 1] = 30.0
+    cam[0, 2], cam[1, 2] = 19.0, 11.0
+    vs, us = torch.meshgrid(
+        torch.arange(full_hw[0], dtype=torch.float64),
+        torch.arange(full_hw[1], dtype=torch.float64),
+        indexing='ij')
+    full = torch.stack([0.3 * us - 0.2 * vs + 1.0, vs])
+    coarse = full[:, ::stride, ::stride]
+    cams = cam.expand(1, 2, 4, 4)
+    pose = _pose(2.0, (0.3, 0.0, -1.0))[None, None]
+    depths = dict(min=2.0, max=20.0, num_bins=6)
+    by_full = TemporalCostVolume(depths, stride=stride, source_stride=1)
+    by_coarse = TemporalCostVolume(depths, stride=stride)
+    img_shape = (22, 37)
+    warped_full, valid_full = by_full.warp(full[None, None], cams, pose,
+                                           img_shape)
+    warped_coarse, valid_coarse = by_coarse.warp(coarse[None, None], cams,
+                                                 pose, img_shape)
+    assert warped_full.shape == (1, 2, 6, 6, 10) == warped_coarse.shape
+    # the stride-4 map's last pixel centre is image column 36 < 36.x: the
+    # coarse source is valid on a subset of the full source's validity
+    assert (valid_coarse <= valid_full).all() and valid_coarse.sum() > 100
+    both = valid_full & valid_coarse
+    torch.testing.assert_close(
+        warped_full * both[:, None],
+        warped_coarse * both[:, None],
+        atol=1e-10,
+        rtol=0)
+    volume, _ = by_full(coarse[None], full[None, None], cams, pose)
+    assert volume.shape == (1, 4, 6, 6, 10)
+    with pytest.raises(ValueError, match='source_stride'):
+        TemporalCostVolume(depths, stride=4, source_stride=3)
+    with pytest.raises(ValueError, match='disagree'):
+        by_full(coarse[None], coarse[None, None], cams, pose)

@@ -183,7 +183,7 @@ def test_head_bad_config_and_inputs_raise():
     with pytest.raises(ValueError, match='num_bins'):
         _head(num_bins=4)
     head = _head()
-    with pytest.raises(ValueError, match=r'expected \(B, C, 5'):
+    with pytest.raises(ValueError, match=r'expected \(B, 2, 5'):
         head(torch.randn(1, 2, 4, 3, 4))
     with pytest.raises(ValueError, match='coarse_logits'):
         head.fine_logits(torch.randn(1, 4, 3, 4), (12, 16))

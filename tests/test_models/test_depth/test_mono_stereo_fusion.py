@@ -214,3 +214,109 @@ def test_single_path_models_have_no_unused_parameters(mode):
     loss.backward()
     params = list(agg.parameters()) + list(head.parameters())
     assert all(p.grad is not None for p in params)
+
+
+class FirstChannel(torch.nn.Module):
+    """A stand-in logit head: channel 0 of the volume."""
+
+    def forward(self, volume):
+        return volume[:, :1]
+
+
+def _logit_fusion(fusion_type='point_wise', mode='fused', seed=2):
+    """A float64 fusion of logit volumes with random parameters."""
+    torch.manual_seed(seed)
+    fusion = MonoStereoFusion(
+        CP,
+        D,
+        fusion_type=fusion_type,
+        mode=mode,
+        volumes='logits',
+        norm_cfg=dict(type='GN', num_groups=1)).double()
+    if fusion.phi is not None:
+        with torch.no_grad():
+            fusion.phi.weight.normal_(0, 0.3)
+            fusion.phi.bias.normal_(0, 0.3)
+    return fusion
+
+
+def test_logit_fusion_is_the_papers_equation():
+    """``volumes='logits'``: each path's head gives one logit per depth,
+    ``phi`` maps their ``2 D`` channels to ``D`` weights and the fused
+    logits are ``w L_stereo + (1 - w) L_mono`` (float64, an identity).
+
+    Catches the heads swapped between the paths, ``phi`` fed with the
+    ``C``-channel features or the blend weight applied to the mono volume.
+    """
+    fusion = _logit_fusion()
+    assert fusion.out_channels == 1
+    assert (fusion.phi.in_channels, fusion.phi.out_channels) == (2 * D, D)
+    p_mono, p_stereo = (p.double() for p in _pair())
+    fused, weight = fusion(p_mono, p_stereo)
+    assert fused.shape == (B, 1, D, H, W) and weight.shape == (B, D, H, W)
+    l_mono, l_stereo = fusion.mono_head(p_mono), fusion.stereo_head(p_stereo)
+    assert l_mono.shape == (B, 1, D, H, W)
+    pair = torch.stack((l_mono[:, 0], l_stereo[:, 0]), dim=2)  # (B, D, 2..)
+    expected_w = torch.sigmoid(fusion.phi(pair.reshape(B, 2 * D, H, W)))
+    torch.testing.assert_close(weight, expected_w, atol=1e-12, rtol=0)
+    w5 = expected_w[:, None]
+    torch.testing.assert_close(
+        fused, w5 * l_stereo + (1 - w5) * l_mono, atol=1e-12, rtol=0)
+
+
+def test_logit_fusion_alternatives_and_single_paths():
+    """The appendix's alternatives on logit volumes: group-wise (the weight
+    at depth d sees the two logits at d only: ``phi`` has D groups of 2
+    inputs), shared (``phi`` 2D -> D gives the fused logits, starting as the
+    average); the single-path modes are their path's logits."""
+    p_mono, p_stereo = (p.double() for p in _pair())
+    group = _logit_fusion('group_wise')
+    assert group.phi.groups == D and group.phi.weight.shape == (D, 2, 1, 1)
+    # heads that pass channel 0 through, so that a logit changes at one
+    # depth only
+    group.mono_head = FirstChannel()
+    group.stereo_head = FirstChannel()
+    _, w_a = group(p_mono, p_stereo)
+    bumped = p_mono.clone()
+    bumped[:, 0, 4] += 1.0
+    _, w_b = group(bumped, p_stereo)
+    assert torch.equal(w_a[:, :4], w_b[:, :4]) and torch.equal(
+        w_a[:, 5:], w_b[:, 5:]) and not torch.equal(w_a[:, 4], w_b[:, 4])
+
+    shared = MonoStereoFusion(
+        CP,
+        D,
+        fusion_type='shared',
+        volumes='logits',
+        norm_cfg=dict(type='GN', num_groups=1)).double()
+    fused, weight = shared(p_mono, p_stereo)
+    assert weight is None and fused.shape == (B, 1, D, H, W)
+    torch.testing.assert_close(
+        fused,
+        0.5 * (shared.mono_head(p_mono) + shared.stereo_head(p_stereo)),
+        atol=1e-12,
+        rtol=0)
+    mono = _logit_fusion(mode='mono_only')
+    assert mono.stereo_head is None and mono.phi is None
+    fused, weight = mono(p_mono, None)
+    torch.testing.assert_close(fused, mono.mono_head(p_mono))
+    assert not weight.any()
+    stereo = _logit_fusion(mode='stereo_only')
+    assert stereo.mono_head is None
+    fused, weight = stereo(None, p_stereo)
+    torch.testing.assert_close(fused, stereo.stereo_head(p_stereo))
+    assert weight.all()
+    with pytest.raises(ValueError, match='volumes'):
+        MonoStereoFusion(CP, D, volumes='probabilities')
+
+
+def test_depth_head_takes_the_fused_logits_without_a_conv():
+    """With a logit fusion the depth head has no convolution: its coarse
+    logits are the fused logit volume itself."""
+    head = DfMDepthHead(
+        in_channels=1, with_conv=False, num_coarse_bins=D, num_bins=2 * D)
+    assert head.conv is None
+    logits = torch.randn(B, 1, D, H, W)
+    assert torch.equal(head(logits), logits[:, 0])
+    with pytest.raises(ValueError, match='in_channels must be 1'):
+        DfMDepthHead(in_channels=4, with_conv=False)

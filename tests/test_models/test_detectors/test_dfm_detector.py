@@ -213,6 +213,7 @@ def test_semantic_branch_runs_on_current_frames_only(tiny_cfg, packed_samples,
 
         picked = dict(
             geo=full['geo'],
+            geo_full=full['geo_full'],
             sem=current(full['sem']),
             sem_pyramid=tuple(current(p) for p in full['sem_pyramid']))
         return {key: picked[key] for key in outputs}
@@ -253,9 +254,12 @@ def test_static_camera_and_unknown_pose(tiny_cfg, packed_samples, make_batch):
     # at every depth; unknown pose -> zeros (no depth signal either way)
     geometry = BatchGeometry.from_data_samples(batch['data_samples'], 2,
                                                torch.device('cpu'))
-    geo = torch.randn(2, 1, 8, 16, 64)
+    # the paper's matching samples the full-resolution map (stride 1)
+    assert model.match_key == 'geo_full'
+    geo_full = torch.randn(2, 1, 8, 64, 256)
+    geo = geo_full[..., ::4, ::4]
     warped, _ = model.cost_volume.warp(
-        geo,
+        geo_full,
         geometry.cam2img,
         geometry.warp_cur2prev,
         geometry.img_shape,
@@ -498,3 +502,42 @@ def test_bad_inputs_and_configs(tiny_cfg, packed_samples, make_batch):
     cfg.model.cost_volume = None
     with pytest.raises(ValueError, match='cost_volume must be configured'):
         MODELS.build(cfg.model)
+
+
+@pytest.mark.parametrize('semantic_depth', ['fine_detached', 'coarse'])
+def test_semantic_lifting_depth_gradient(tiny_cfg, semantic_depth):
+    """``semantic_depth='fine_detached'`` (the paper config's) lifts the
+    semantic features with the fine distribution without gradient: the BEV
+    features reach the depth logits only through the loss of the depth head,
+    not through the lifting; ``'coarse'`` keeps that gradient. Both lift the
+    semantic features and the geometry volume with gradient."""
+    model = build(tiny_cfg, semantic_depth=semantic_depth)
+    assert Config.fromfile(
+        str(PAPER_CONFIG)).model.semantic_depth == 'fine_detached'
+    bins = model.depth_bins
+    gen = torch.Generator().manual_seed(0)
+    img_hw = (64, 256)
+    h, w = img_hw[0] // bins.stride, img_hw[1] // bins.stride
+    sem = torch.randn(
+        1, model.neck.sem_channels[-1], h, w, generator=gen).requires_grad_()
+    logits = torch.randn(
+        1, bins.num_coarse_bins, h, w, generator=gen).requires_grad_()
+    p_geo = torch.randn(
+        1,
+        model.aggregation.out_channels,
+        bins.num_coarse_bins,
+        h,
+        w,
+        generator=gen).requires_grad_()
+    cam2img = torch.eye(4, dtype=torch.float32)[None]
+    cam2img[0, 0, 0] = cam2img[0, 1, 1] = 100.0
+    cam2img[0, 0, 2], cam2img[0, 1, 2] = 128.0, 30.0
+    bev = model._lift(sem, logits, p_geo, cam2img, img_hw)
+    bev.square().sum().backward()
+    assert sem.grad.abs().sum() > 0 and p_geo.grad.abs().sum() > 0
+    if semantic_depth == 'fine_detached':
+        assert logits.grad is None
+    else:
+        assert logits.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match='semantic_depth'):
+        build(tiny_cfg, semantic_depth='fine')

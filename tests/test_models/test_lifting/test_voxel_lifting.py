@@ -166,3 +166,44 @@ def test_voxel_to_bev_values_hand_computed():
                 voxels[0, ch, 2 * k] / scale,
                 atol=1e-12,
                 rtol=1e-12)
+
+
+@pytest.mark.parametrize('stride', [1, 4])
+def test_sample_map_reads_each_voxels_pixel(stride):
+    """``sample_map`` of a 2D map affine in the feature pixel returns each
+    voxel's projected ``(u_f, v_f)`` (bilinear is exact on affine maps), and
+    a map sampled with ``forward`` at another stride (a full-resolution
+    distribution, ``stride=1``) reads the same image position: the lifting
+    of the semantic features with the fine distribution
+    (``semantic_depth='fine_detached'``) pairs each voxel's pixel with its
+    own depth bin."""
+    img_h, img_w = 36, 124
+    h, w = (img_h - 1) // stride + 1, (img_w - 1) // stride + 1
+    lifting = StereoVolumeToVoxel((2.0, -8.0, -2.0, 40.0, 8.0, 2.0),
+                                  (1.0, 1.0, 1.0), (2.0, 40.0), stride)
+    cam2img = torch.from_numpy(_scaled_p2(0.1))[None]
+    coords = _coordinate_volume(torch.linspace(2.0, 40.0, 5), h, w)
+    uv_map = coords[:, :2, 0]  # (1, 2, h, w): (u_f, v_f)
+    sampled = lifting.sample_map(uv_map, cam2img)
+    assert sampled.shape == (1, 2, 4, 16, 38)
+    centers = lifting.centers_cam.double().reshape(-1, 3).numpy()
+    hom = np.c_[centers, np.ones(len(centers))] @ _scaled_p2(0.1).T
+    u_f, v_f = hom[:, 0] / hom[:, 2] / stride, hom[:, 1] / hom[:, 2] / stride
+    inside = (u_f >= 0) & (u_f <= w - 1) & (v_f >= 0) & (v_f <= h - 1)
+    assert inside.sum() > 100
+    flat = sampled[0].reshape(2, -1).T.numpy()
+    np.testing.assert_allclose(flat[inside, 0], u_f[inside], atol=1e-9)
+    np.testing.assert_allclose(flat[inside, 1], v_f[inside], atol=1e-9)
+    # a full-resolution volume of 3x the depth bins, sampled at stride 1
+    fine = _coordinate_volume(torch.linspace(2.0, 40.0, 13), img_h, img_w)
+    at_full = lifting(fine, cam2img, stride=1)[0].reshape(3, -1).T.numpy()
+    depth = hom[:, 2]
+    full_inside = inside & (depth >= 2.0) & (depth <= 40.0) & (
+        u_f * stride <= img_w - 1) & (
+            v_f * stride <= img_h - 1)
+    np.testing.assert_allclose(
+        at_full[full_inside, 0], u_f[full_inside] * stride, atol=1e-9)
+    np.testing.assert_allclose(
+        at_full[full_inside, 2], depth[full_inside], atol=1e-9)
+    with pytest.raises(ValueError, match='share B'):
+        lifting.sample_map(uv_map[0], cam2img)

@@ -12,10 +12,6 @@ from typing import Dict, List, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor
 
-#: The ``frame_feats`` of ``DfMDetector``: the geometry features and the last
-#: backbone stage (pose head), each (1, 1, C, h, w) per frame.
-FEATURE_KEYS = ('geo', 'last_stage')
-
 #: What identifies an image file: absolute path, modification time (ns) and
 #: size, so a file rewritten under the same name is not mistaken for the
 #: frame whose features were cached.
@@ -85,9 +81,10 @@ class FrameFeatureCache:
             input_hw (tuple[int, int]): The batch's padded input size.
 
         Returns:
-            dict | None: ``geo`` and ``last_stage``, each (B, N, C, h, w)
-            (the preceding frames of each sample in ``prev_imgs`` order), or
-            None when a preceding frame of some sample is not cached at
+            dict | None: the stored ``frame_feats`` keys (``DfMDetector``:
+            its ``match_key`` and ``last_stage``), each (B, N, C, h, w) (the
+            preceding frames of each sample in ``prev_imgs`` order), or None
+            when a preceding frame of some sample is not cached at
             ``input_hw``.
         """
         per_sample = []
@@ -97,26 +94,30 @@ class FrameFeatureCache:
                                   for e in entries):
                 return None
             per_sample.append(entries)
+        names = list(per_sample[0][0]['feats']) if per_sample else []
         return {
             name:
             torch.cat([
                 torch.cat([e['feats'][name] for e in entries], dim=1)
                 for entries in per_sample
             ])
-            for name in FEATURE_KEYS
+            for name in names
         }
 
     def store(self, key: Optional[ImageKey], feats: Dict[str, Tensor],
               input_hw: Tuple[int, int]) -> None:
-        """Keep a current frame's ``frame_feats`` (each (1, 1, C, h, w),
-        copied out of the batch's tensors) under its key; the oldest frames
-        beyond the capacity are dropped; None keys are not kept."""
+        """Keep a current frame's ``frame_feats`` (``DfMDetector``'s
+        ``match_key`` and ``last_stage``, each (1, 1, C, h, w), copied out
+        of the batch's tensors) under its key; the oldest frames beyond the
+        capacity are dropped; None keys are not kept."""
         if key is None:
             return
         self._entries.pop(key, None)
         self._entries[key] = dict(
-            feats={name: feats[name].clone()
-                   for name in FEATURE_KEYS},
+            feats={
+                name: value.clone()
+                for name, value in feats.items()
+            },
             input_hw=tuple(input_hw))
         while len(self._entries) > self.capacity:
             self._entries.popitem(last=False)

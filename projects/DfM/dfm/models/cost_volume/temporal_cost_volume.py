@@ -67,8 +67,16 @@ class TemporalCostVolume(BaseModule):
             uniform centres from ``dfm.geometry.depth_bin_centers`` (the
             function the depth head and depth targets use). The paper's
             volume: ``dict(min=2.0, max=59.6, num_bins=72)``.
-        stride: image pixels per feature pixel (feature pixel ``j`` is
+        stride: image pixels per volume pixel (volume pixel ``j`` is
             centred on image coordinate ``stride * j``).
+        source_stride: image pixels per pixel of the preceding-frame
+            feature maps that are sampled (a divisor of ``stride``; default
+            ``stride``). ``1`` is the paper's matching: the preceding
+            features are read bilinearly from the full-resolution map at the
+            reprojected sub-pixel position, while the volume itself stays at
+            ``stride``. The sampled maps then have ``stride / source_stride``
+            times the volume's size (``(H, W)`` for a ``ceil(H / stride)``
+            volume).
         eps: reprojected depths ``<= eps`` (behind the preceding camera) are
             invalid.
         init_cfg: mmengine init config (the module has no parameters).
@@ -77,6 +85,7 @@ class TemporalCostVolume(BaseModule):
     def __init__(self,
                  depth_cfg: dict = dict(min=2.0, max=59.6, num_bins=72),
                  stride: int = 4,
+                 source_stride: Optional[int] = None,
                  eps: float = 1e-6,
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
@@ -86,8 +95,14 @@ class TemporalCostVolume(BaseModule):
         if int(stride) != stride or stride < 1:
             raise ValueError(f'stride must be a positive integer, got '
                              f'{stride}')
+        source_stride = stride if source_stride is None else source_stride
+        if (int(source_stride) != source_stride or source_stride < 1
+                or stride % source_stride):
+            raise ValueError('source_stride must be a positive divisor of '
+                             f'stride ({stride}), got {source_stride}')
         self.depth_cfg = dict(depth_cfg)
         self.stride = int(stride)
+        self.source_stride = int(source_stride)
         self.eps = eps
         self.register_buffer(
             'depths',
@@ -111,7 +126,8 @@ class TemporalCostVolume(BaseModule):
 
         Args:
             cur_feats: ``(B, C, h, w)`` current-frame features.
-            prev_feats: ``(B, N, C, h, w)`` preceding-frame features.
+            prev_feats: ``(B, N, C, h_s, w_s)`` preceding-frame features at
+                ``source_stride`` (``(h, w)`` when it equals ``stride``).
             cam2img: ``(B, N+1, 4, 4)`` per-frame projections (frame 0 is the
                 current frame), a tensor or a per-sample list as the data
                 pipeline gives it.
@@ -184,20 +200,26 @@ class TemporalCostVolume(BaseModule):
         if not isinstance(prev_feats, Tensor) or prev_feats.dim() != 5:
             raise ValueError('prev_feats: expected a (B, N, C, h, w) tensor, '
                              f'got {getattr(prev_feats, "shape", None)}')
-        batch, num_prev, channels, height, width = prev_feats.shape
+        batch, num_prev, channels, src_h, src_w = prev_feats.shape
         if num_prev < 1:
             raise ValueError('prev_feats: at least one preceding frame needed')
-        if height < 2 or width < 2:
+        if src_h < 2 or src_w < 2:
             raise ValueError('prev_feats: feature maps must be at least 2x2, '
-                             f'got {height}x{width}')
+                             f'got {src_h}x{src_w}')
+        height, width = self.volume_hw((src_h, src_w))
         device = prev_feats.device
         cam2img = _stack_matrices(cam2img, 'cam2img', batch, num_prev + 1,
                                   device)
         cur2prev = _stack_matrices(cur2prev, 'cur2prev', batch, num_prev,
                                    device)
+        # volume pixels (stride) -> source pixels (source_stride)
         cur2prev_img = pixel_transform(cam2img[:, :1], cam2img[:, 1:],
                                        cur2prev, self.stride)  # (B, N, 4, 4)
-        valid_uv_max = self._valid_uv_max(img_shape, batch, height, width,
+        ratio = self.stride // self.source_stride
+        if ratio > 1:
+            cur2prev_img = cur2prev_img * cur2prev_img.new_tensor(
+                [ratio, ratio, 1.0, 1.0])[:, None]
+        valid_uv_max = self._valid_uv_max(img_shape, batch, src_h, src_w,
                                           device)
         # the grid and the gather run in float32 (float64 for float64
         # feats), also under mixed precision
@@ -208,7 +230,7 @@ class TemporalCostVolume(BaseModule):
         with autocast_disabled(device):
             grid, valid = sweep_grid_planar(
                 cur2prev_img,
-                self.depths.to(sample_dtype), (height, width), (height, width),
+                self.depths.to(sample_dtype), (height, width), (src_h, src_w),
                 eps=self.eps,
                 valid_uv_max=valid_uv_max)  # (B, N, 2, D, h, w), (B, N, ...)
             # (B * N, D * h, w, 2) view of the planar grid: no interleaving
@@ -216,8 +238,8 @@ class TemporalCostVolume(BaseModule):
             grid = grid.reshape(batch * num_prev, 2, num_depths * height,
                                 width).permute(0, 2, 3, 1)
             warped = F.grid_sample(
-                prev_feats.reshape(batch * num_prev, channels, height,
-                                   width).to(sample_dtype),
+                prev_feats.reshape(batch * num_prev, channels, src_h,
+                                   src_w).to(sample_dtype),
                 grid,
                 mode='bilinear',
                 padding_mode='zeros',
@@ -225,6 +247,15 @@ class TemporalCostVolume(BaseModule):
         warped = warped.view(batch, num_prev, channels, num_depths, height,
                              width).to(prev_feats.dtype)
         return warped, valid
+
+    def volume_hw(self, source_hw: Sequence[int]) -> Tuple[int, int]:
+        """``(h, w)`` of the volume over preceding maps of ``source_hw``
+        at ``source_stride``: ``ceil(source_hw * source_stride / stride)``
+        (pixel ``j`` of the volume is source pixel ``j * stride /
+        source_stride``, as ``geo_full[..., ::4, ::4]`` is the stride-4
+        ``geo`` of ``DfMFeatureNeck``)."""
+        ratio = self.stride // self.source_stride
+        return (-(-int(source_hw[0]) // ratio), -(-int(source_hw[1]) // ratio))
 
     def mono_volume(self, cur_feats: Tensor) -> Tensor:
         """Monocular volume: the current features along the D candidates.
@@ -251,8 +282,7 @@ class TemporalCostVolume(BaseModule):
                              f'w), got {tuple(warped.shape)}')
         return torch.cat([self.mono_volume(cur_feats), warped], dim=1)
 
-    @staticmethod
-    def _check_cur_feats(cur_feats: Tensor, prev_feats: Tensor) -> None:
+    def _check_cur_feats(self, cur_feats: Tensor, prev_feats: Tensor) -> None:
         if not isinstance(cur_feats, Tensor) or cur_feats.dim() != 4:
             raise ValueError('cur_feats: expected a (B, C, h, w) tensor, got '
                              f'{getattr(cur_feats, "shape", None)}')
@@ -260,18 +290,22 @@ class TemporalCostVolume(BaseModule):
             raise ValueError('prev_feats: expected a (B, N, C, h, w) tensor, '
                              f'got {getattr(prev_feats, "shape", None)}')
         cur_shape = tuple(cur_feats.shape)
-        prev_shape = tuple(prev_feats.shape[:1] + prev_feats.shape[2:])
+        prev_shape = tuple(prev_feats.shape[:1] + prev_feats.shape[2:3]) + \
+            self.volume_hw(prev_feats.shape[-2:])
         if cur_shape != prev_shape:
             raise ValueError(
                 f'cur_feats {cur_shape} and prev_feats '
                 f'{tuple(prev_feats.shape)} disagree: expected prev_feats '
-                '(B, N, C, h, w) with the (B, C, h, w) of cur_feats')
+                '(B, N, C, h_s, w_s) with the (B, C) of cur_feats and (h, w) '
+                f'= ceil((h_s, w_s) * source_stride ({self.source_stride}) / '
+                f'stride ({self.stride}))')
 
     def _valid_uv_max(self, img_shape: Optional[ShapeInput], batch: int,
                       height: int, width: int,
                       device: torch.device) -> Optional[Tensor]:
-        """``(B, 1, 2)`` largest valid source ``(u, v)`` in feature
-        pixels, or None for the whole feature map."""
+        """``(B, 1, 2)`` largest valid ``(u, v)`` in pixels of the
+        ``height x width`` source maps (at ``source_stride``), or None for
+        the whole map."""
         if img_shape is None:
             return None
         shapes = torch.as_tensor(img_shape, dtype=torch.float64, device=device)
@@ -281,12 +315,13 @@ class TemporalCostVolume(BaseModule):
             raise ValueError('img_shape: expected (H, W) or one (H, W) per '
                              f'sample ({batch}), got shape '
                              f'{tuple(shapes.shape)}')
-        limit = shapes.new_tensor([height, width]) * self.stride
+        stride = self.source_stride
+        limit = shapes.new_tensor([height, width]) * stride
         if bool(((shapes < 1) | (shapes > limit)).any()):
             raise ValueError(
                 f'img_shape {shapes.tolist()}: each (H, W) must be >= 1 and '
                 f'covered by the {height}x{width} features at stride '
-                f'{self.stride} (at most {limit.tolist()})')
-        uv_max = torch.minimum((shapes.flip(-1) - 1) / self.stride,
+                f'{stride} (at most {limit.tolist()})')
+        uv_max = torch.minimum((shapes.flip(-1) - 1) / stride,
                                shapes.new_tensor([width - 1, height - 1]))
         return uv_max[:, None]

@@ -151,12 +151,18 @@ def downsample_depth_map(depth_map: Tensor, fg_mask: Optional[Tensor],
 
 @MODELS.register_module()
 class DfMDepthHead(BaseModule):
-    """Depth head: a 3x3x3 convolution of the fused volume to one logit per
-    coarse bin, the coarse distribution, and the fine distribution at the
-    depth-map resolution (see the module docstring for the exact geometry).
+    """Depth head: one logit per coarse bin from the fused volume (a 3x3x3
+    convolution of a feature volume, or the fused logit volume itself), the
+    coarse distribution, and the fine distribution at the depth-map
+    resolution (see the module docstring for the exact geometry).
 
     Args:
-        in_channels: channels of the fused volume ``P_fuse``.
+        in_channels: channels of the fused volume ``P_fuse`` (1 for a logit
+            volume).
+        with_conv: reduce a feature volume to logits with a 3x3x3
+            convolution; False takes ``P_fuse`` as the ``(B, 1, D_c, h, w)``
+            logits (``MonoStereoFusion(volumes='logits')``; the detector sets
+            both fields from its fusion).
         depth_range: ``(d_min, d_max)`` first and last bin centre (metres).
         num_coarse_bins: ``D_c``, the volume's candidates (paper 72).
         num_bins: ``D_f``, the loss's bins (paper 288).
@@ -174,6 +180,7 @@ class DfMDepthHead(BaseModule):
 
     def __init__(self,
                  in_channels: int,
+                 with_conv: bool = True,
                  depth_range: Sequence[float] = (2.0, 59.6),
                  num_coarse_bins: int = 72,
                  num_bins: int = 288,
@@ -200,7 +207,13 @@ class DfMDepthHead(BaseModule):
         self.num_bins = num_bins
         self.feat_stride = int(feat_stride)
         self.out_stride = int(out_stride)
-        self.conv = nn.Conv3d(in_channels, 1, 3, padding=1)
+        if not with_conv and in_channels != 1:
+            raise ValueError('DfMDepthHead without a convolution takes a '
+                             '1-channel logit volume: in_channels must be 1, '
+                             f'got {in_channels}')
+        self.in_channels = in_channels
+        self.conv = nn.Conv3d(
+            in_channels, 1, 3, padding=1) if with_conv else None
         self.register_buffer(
             'coarse_centers',
             depth_bin_centers(*self.depth_range, num_coarse_bins),
@@ -223,9 +236,13 @@ class DfMDepthHead(BaseModule):
     def forward(self, fused: Tensor) -> Tensor:
         """``P_fuse (B, C, D_c, h, w)`` -> coarse logits ``(B, D_c, h, w)``.
         """
-        if fused.dim() != 5 or fused.shape[2] != self.num_coarse_bins:
-            raise ValueError(f'expected (B, C, {self.num_coarse_bins}, h, w),'
-                             f' got {tuple(fused.shape)}')
+        if (fused.dim() != 5 or fused.shape[1] != self.in_channels
+                or fused.shape[2] != self.num_coarse_bins):
+            raise ValueError(f'expected (B, {self.in_channels}, '
+                             f'{self.num_coarse_bins}, h, w), got '
+                             f'{tuple(fused.shape)}')
+        if self.conv is None:
+            return fused.squeeze(1)
         with conv3d_precision(fused.device):
             return self.conv(at_least_float32(fused)).squeeze(1)
 
@@ -262,6 +279,14 @@ class DfMDepthHead(BaseModule):
         spatial = resample_feature_map(coarse_logits, self.out_size(img_size),
                                        self.feat_stride, self.out_stride)
         return interpolate_depth_bins(spatial, self.num_bins)
+
+    def fine_distribution(self, coarse_logits: Tensor,
+                          img_size: Sequence[int]) -> Tensor:
+        """Softmax of :meth:`fine_logits` over the fine bins: ``(B, D_f,
+        H_o, W_o)``, float32 (also under mixed precision)."""
+        with autocast_disabled(coarse_logits.device):
+            return self.fine_logits(at_least_float32(coarse_logits),
+                                    img_size).softmax(dim=1)
 
     def expected_depth(self, fine_logits: Tensor) -> Tensor:
         """Expected depth ``sum_j p_j d_j`` of the fine distribution:

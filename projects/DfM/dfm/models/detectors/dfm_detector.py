@@ -14,7 +14,7 @@ A static camera gives a stereo volume without depth signal; a
 depth bins and the channel counts between the parts are set once here.
 """
 from functools import partial
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import torch
 from mmdet3d.models.detectors import Base3DDetector
@@ -28,6 +28,9 @@ from ...structures import BatchGeometry
 from ..activation_checkpoint import maybe_checkpoint
 from .checks import check_anchor_ranges, check_multi_frame_inputs
 from .part_configs import build_aux_2d_head, fill_cfg, prepare_part_cfgs
+
+#: the ``semantic_depth`` choices of :class:`DfMDetector`
+SEMANTIC_DEPTHS = ('fine_detached', 'coarse')
 
 
 @MODELS.register_module()
@@ -53,6 +56,14 @@ class DfMDetector(Base3DDetector):
             ``'refine'``) on the last backbone stage.
         aux_2d_head (dict, optional): ``DfMATSSHead`` on the current frame's
             semantic pyramid, trained on the projected 3D boxes.
+        semantic_depth (str): The depth distribution the semantic features
+            are lifted with (``sem x p`` in the voxels): ``'fine_detached'``
+            (the paper's): the fine distribution (``D_f`` bins at the depth
+            head's output stride) read at each voxel, without gradient, times
+            the semantic map read at the voxel's pixel; ``'coarse'``: the
+            coarse distribution (``D_c`` bins at the volume's stride), with
+            gradient, as one ``(B, C, D_c, h, w)`` product volume. Defaults
+            to ``'coarse'``.
         with_cp (bool): Activation checkpointing of the heavy stages
             (backbone blocks, neck, each 3D path, fusion, fine depth loss,
             lifting + voxel convs, BEV hourglass): same gradients, less
@@ -77,6 +88,7 @@ class DfMDetector(Base3DDetector):
                  cost_volume: OptConfigType = None,
                  pose_head: OptConfigType = None,
                  aux_2d_head: OptConfigType = None,
+                 semantic_depth: str = 'coarse',
                  with_cp: bool = False,
                  train_cfg: OptConfigType = None,
                  test_cfg: OptConfigType = None,
@@ -92,6 +104,10 @@ class DfMDetector(Base3DDetector):
         if pose_head is not None and not self.with_stereo:
             raise ValueError("DfMDetector: mode 'mono_only' uses no "
                              'ego-motion: pose_head must be None')
+        if semantic_depth not in SEMANTIC_DEPTHS:
+            raise ValueError(f'DfMDetector: semantic_depth must be one of '
+                             f'{SEMANTIC_DEPTHS}, got {semantic_depth!r}')
+        self.semantic_depth = semantic_depth
         self.depth_bins = DepthBins(**(depth_bins or {}))
         self.with_cp = with_cp
         cfgs = prepare_part_cfgs(
@@ -108,12 +124,25 @@ class DfMDetector(Base3DDetector):
         self.neck = MODELS.build(neck)
         self.cost_volume = MODELS.build(
             cfgs['cost_volume']) if self.with_stereo else None
+        if self.cost_volume is not None and \
+                self.cost_volume.source_stride not in (1, self.depth_bins.stride):
+            raise ValueError(
+                'DfMDetector: cost_volume.source_stride must be 1 (the '
+                "neck's full-resolution geo_full) or the volume's stride "
+                f'{self.depth_bins.stride} (geo), got '
+                f'{self.cost_volume.source_stride}')
         self.aggregation = MODELS.build(cfgs['aggregation'])
         path_channels = self.aggregation.out_channels
         self.fusion = MODELS.build(
             fill_cfg(cfgs['fusion'], dict(in_channels=path_channels),
                      'fusion'))
-        self.depth_head = MODELS.build(cfgs['depth_head'])
+        self.depth_head = MODELS.build(
+            fill_cfg(
+                cfgs['depth_head'],
+                dict(
+                    in_channels=self.fusion.out_channels,
+                    with_conv=self.fusion.volumes == 'features'),
+                'depth_head'))
         self.voxel_lifting = MODELS.build(cfgs['voxel_lifting'])
         self.voxel_to_bev = MODELS.build(
             fill_cfg(
@@ -144,7 +173,7 @@ class DfMDetector(Base3DDetector):
             batch_inputs_dict (dict): ``imgs`` (B, N+1, 3, H, W), current
                 frame first (``Det3DDataPreprocessor`` output); optional
                 ``prev_frame_feats``: the preceding frames' ``frame_feats``
-                (``geo`` and ``last_stage``, (B, N, ...)), not recomputed.
+                (B, N, ...), not recomputed.
             batch_data_samples (list[Det3DDataSample]): Per-sample metainfo.
 
         Returns:
@@ -165,7 +194,7 @@ class DfMDetector(Base3DDetector):
             require_pose=getattr(self.pose_head, 'mode', '') != 'pose_free')
         feats = self._frame_feats(imgs[:, :used],
                                   batch_inputs_dict.get('prev_frame_feats'))
-        geo = feats['geo']
+        match = self.match_key
         pose = None
         if self.pose_head is not None:
             pose, geometry = self.pose_head.predict_geometry(
@@ -174,13 +203,14 @@ class DfMDetector(Base3DDetector):
         stereo_in = None
         if self.with_stereo:
             warped, _ = self.cost_volume.warp(
-                geo[:, 1:],
+                feats[match][:, 1:],
                 geometry.cam2img,
                 geometry.warp_cur2prev,
                 geometry.img_shape,
                 frame_valid=geometry.warp_valid)
-            stereo_in = (geo[:, 0], warped)
-        mono_in = geo[:, 0] if self.aggregation.mono_path is not None else None
+            stereo_in = (feats['geo'][:, 0], warped)
+        mono_in = feats['geo'][:, 0] \
+            if self.aggregation.mono_path is not None else None
         p_mono, p_stereo = self.aggregation(mono_in, stereo_in)
         p_fuse, fusion_weight = maybe_checkpoint(
             self.fusion, p_mono, p_stereo, enabled=self.with_cp)
@@ -192,9 +222,10 @@ class DfMDetector(Base3DDetector):
             maybe_checkpoint(
                 self._lift,
                 feats['sem'],
-                depth_prob,
+                depth_logits,
                 p_geo,
                 geometry.cam2img[:, 0],
+                tuple(imgs.shape[-2:]),
                 enabled=self.with_cp))
         return dict(
             bev=bev,
@@ -204,33 +235,52 @@ class DfMDetector(Base3DDetector):
             p_mono=p_mono,
             p_stereo=p_stereo,
             sem_pyramid=feats.get('sem_pyramid'),
-            frame_feats=dict(
-                geo=geo[:, :1], last_stage=feats['last_stage'][:, :1]),
+            frame_feats={
+                match: feats[match][:, :1],
+                'last_stage': feats['last_stage'][:, :1]
+            },
             pose=pose,
             img_hw=tuple(imgs.shape[-2:]),
             geometry=geometry)
 
+    @property
+    def match_key(self) -> str:
+        """The neck output the cost volume samples in the preceding frames:
+        ``'geo_full'`` (stride 1) when the cost volume matches at full
+        resolution, else ``'geo'`` (the volume's stride)."""
+        if (self.cost_volume is not None and
+                self.cost_volume.source_stride == 1 < self.depth_bins.stride):
+            return 'geo_full'
+        return 'geo'
+
     def _frame_feats(self,
                      frames: Tensor,
                      cached: Optional[dict] = None) -> Dict[str, Tensor]:
-        """``geo`` (B, F, C, h, w) and ``last_stage`` of every frame (B, F,
-        3, H, W), ``sem`` (and ``sem_pyramid``) of the current one; only the
-        current frames are computed with ``cached`` preceding ones."""
+        """``geo`` (B, F', C, h, w), :attr:`match_key` and ``last_stage``
+        of every frame (B, F, ...), ``sem`` (and ``sem_pyramid``) of the
+        current one, for ``frames`` (B, F, 3, H, W); only the current frames
+        are computed with ``cached`` preceding ones (then F' = 1)."""
         batch, run = frames.shape[0], 1 if cached is not None else \
             frames.shape[1]
+        match = self.match_key
         backbone_feats = self.backbone(frames[:, :run].flatten(0, 1))
         feats = maybe_checkpoint(
             partial(
                 self.neck,
-                outputs=['geo', 'sem'] +
+                outputs=sorted({'geo', match, 'sem'}) +
                 (['sem_pyramid'] if self.aux_2d_head is not None else []),
                 semantic_index=None if run == 1 else torch.arange(
                     0, batch * run, run, device=frames.device)),
             [frames[:, :run].flatten(0, 1), *backbone_feats],
             enabled=self.with_cp)
-        feats['geo'] = feats['geo'].unflatten(0, (batch, run))
+        for key in {'geo', match}:
+            feats[key] = feats[key].unflatten(0, (batch, run))
         feats['last_stage'] = backbone_feats[-1].unflatten(0, (batch, run))
-        for key in ('geo', 'last_stage') if cached is not None else ():
+        for key in (match, 'last_stage') if cached is not None else ():
+            if key not in cached:
+                raise ValueError(
+                    f'DfMDetector: prev_frame_feats must hold {key!r} (this '
+                    f'model matches on {match!r}), got {sorted(cached)}')
             if cached[key].shape[:2] != (batch, frames.shape[1] - 1):
                 raise ValueError(
                     f'DfMDetector: prev_frame_feats[{key!r}] must be (B, '
@@ -239,13 +289,38 @@ class DfMDetector(Base3DDetector):
             feats[key] = torch.cat([feats[key], cached[key]], dim=1)
         return feats
 
-    def _lift(self, sem: Tensor, depth_prob: Tensor, p_geo: Tensor,
-              cam2img: Tensor) -> Tensor:
-        """``concat(sem x depth_prob, p_geo)`` (B, C, D, h, w) sampled at
-        the voxels and reduced to BEV features (B, C_v, ny, nx)."""
-        volume = torch.cat([sem.unsqueeze(2) * depth_prob.unsqueeze(1), p_geo],
-                           dim=1)
-        return self.voxel_to_bev(self.voxel_lifting(volume, cam2img))
+    def _lift(self, sem: Tensor, depth_logits: Tensor, p_geo: Tensor,
+              cam2img: Tensor, img_hw: Tuple[int, int]) -> Tensor:
+        """The voxel features ``concat(sem x p, p_geo)`` (see
+        ``semantic_depth``) reduced to BEV features (B, C_v, ny, nx).
+
+        Args:
+            sem: ``(B, C_s, h, w)`` semantic features.
+            depth_logits: ``(B, D_c, h, w)`` coarse logits.
+            p_geo: ``(B, C_p, D_c, h, w)`` geometry volume.
+            cam2img: ``(B, 4, 4)`` current-frame projections.
+            img_hw: padded input size.
+        """
+        lifting = self.voxel_lifting
+        if self.semantic_depth == 'coarse':
+            prob = self.depth_head.coarse_distribution(depth_logits)
+            voxels = lifting(
+                torch.cat([sem.unsqueeze(2) * prob.unsqueeze(1), p_geo],
+                          dim=1), cam2img)
+        else:
+            with torch.no_grad():
+                fine = self.depth_head.fine_distribution(depth_logits, img_hw)
+                prob = lifting(
+                    fine.unsqueeze(1),
+                    cam2img,
+                    stride=self.depth_head.out_stride)
+            sem_voxels = lifting.sample_map(sem, cam2img)
+            voxels = torch.cat([
+                sem_voxels * prob.to(sem_voxels.dtype),
+                lifting(p_geo, cam2img)
+            ],
+                               dim=1)
+        return self.voxel_to_bev(voxels)
 
     def loss(self, batch_inputs_dict: dict, batch_data_samples: SampleList,
              **kwargs) -> dict:

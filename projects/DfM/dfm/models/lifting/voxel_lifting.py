@@ -16,7 +16,7 @@ X [-30, 30] m, Y (height, down) [-1, 3] m in camera axes) is
 ``[2.0, -30.4, -3.0, 59.6, 30.4, 1.0]`` with 0.2 m voxels (the official
 release's +-30.4 m width, a multiple of the voxel size and of 32 voxels).
 """
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -142,26 +142,41 @@ class StereoVolumeToVoxel(nn.Module):
             voxel_centers_cam(point_cloud_range, voxel_size).float(),
             persistent=False)
 
-    def forward(self, volume: Tensor, cam2img: Tensor) -> Tensor:
+    def grid(self, cam2img: Tensor, feat_hw: Tuple[int, int],
+             stride: int) -> Tensor:
+        """:func:`stereo_to_voxel_grid` of this grid's voxel centres for a
+        volume of ``feat_hw`` pixels at ``stride``: ``(B, nz, ny, nx, 3)``.
+        """
+        return stereo_to_voxel_grid(self.centers_cam, cam2img, feat_hw, stride,
+                                    self.depth_range)
+
+    def _check_batch(self, tensor: Tensor, dim: int, cam2img: Tensor,
+                     name: str) -> None:
+        if tensor.dim() != dim or tensor.shape[0] != cam2img.shape[0]:
+            shape = '(B, C, D, h, w)' if dim == 5 else '(B, C, h, w)'
+            raise ValueError(f'{name} {shape} and cam2img (B, 4, 4) must '
+                             f'share B, got {tuple(tensor.shape)} and '
+                             f'{tuple(cam2img.shape)}')
+
+    def forward(self,
+                volume: Tensor,
+                cam2img: Tensor,
+                stride: Optional[int] = None) -> Tensor:
         """
         Args:
-            volume: ``(B, C, D, h, w)`` stereo-space features.
+            volume: ``(B, C, D, h, w)`` stereo-space features; ``D`` uniform
+                bins over ``depth_range``, both ends included (any count).
             cam2img: ``(B, 4, 4)`` current-frame projections (augmented).
+            stride: image pixels per volume pixel (default: ``stride``).
 
         Returns:
             ``(B, C, nz, ny, nx)`` voxel features (zeros outside the frustum).
         """
-        if volume.dim() != 5 or volume.shape[0] != cam2img.shape[0]:
-            raise ValueError('volume (B, C, D, h, w) and cam2img (B, 4, 4) '
-                             'must share B, got '
-                             f'{tuple(volume.shape)} and '
-                             f'{tuple(cam2img.shape)}')
-        grid = stereo_to_voxel_grid(self.centers_cam, cam2img,
-                                    tuple(volume.shape[-2:]), self.stride,
-                                    self.depth_range)
+        self._check_batch(volume, 5, cam2img, 'volume')
+        grid = self.grid(cam2img, tuple(volume.shape[-2:]),
+                         self.stride if stride is None else stride)
         # the sampling positions stay float32 under mixed precision
-        dtype = torch.float64 if volume.dtype == torch.float64 else \
-            torch.float32
+        dtype = _sample_dtype(volume)
         with autocast_disabled(volume.device):
             return F.grid_sample(
                 volume.to(dtype),
@@ -169,3 +184,38 @@ class StereoVolumeToVoxel(nn.Module):
                 mode='bilinear',
                 padding_mode='zeros',
                 align_corners=True)
+
+    def sample_map(self,
+                   feat: Tensor,
+                   cam2img: Tensor,
+                   stride: Optional[int] = None) -> Tensor:
+        """A 2D map read at each voxel centre's pixel (bilinear; zeros
+        outside the image and behind the camera), i.e. the map broadcast
+        along its rays.
+
+        Args:
+            feat: ``(B, C, h, w)`` image-space features.
+            cam2img: ``(B, 4, 4)`` current-frame projections (augmented).
+            stride: image pixels per feature pixel (default: ``stride``).
+
+        Returns:
+            ``(B, C, nz, ny, nx)``.
+        """
+        self._check_batch(feat, 4, cam2img, 'feat')
+        grid = self.grid(cam2img, tuple(feat.shape[-2:]),
+                         self.stride if stride is None else stride)
+        nz, ny, nx = self.grid_shape
+        dtype = _sample_dtype(feat)
+        with autocast_disabled(feat.device):
+            out = F.grid_sample(
+                feat.to(dtype),
+                grid[..., :2].reshape(feat.shape[0], nz, ny * nx, 2).to(dtype),
+                mode='bilinear',
+                padding_mode='zeros',
+                align_corners=True)  # (B, C, nz, ny * nx)
+        return out.view(*out.shape[:3], ny, nx)
+
+
+def _sample_dtype(tensor: Tensor) -> torch.dtype:
+    """float64 for float64 inputs (exact checks), float32 otherwise."""
+    return torch.float64 if tensor.dtype == torch.float64 else torch.float32
