@@ -124,8 +124,9 @@ class DfMDetector(Base3DDetector):
         self.neck = MODELS.build(neck)
         self.cost_volume = MODELS.build(
             cfgs['cost_volume']) if self.with_stereo else None
+        source_strides = (1, self.depth_bins.stride)
         if self.cost_volume is not None and \
-                self.cost_volume.source_stride not in (1, self.depth_bins.stride):
+                self.cost_volume.source_stride not in source_strides:
             raise ValueError(
                 'DfMDetector: cost_volume.source_stride must be 1 (the '
                 "neck's full-resolution geo_full) or the volume's stride "
