@@ -7,6 +7,12 @@ strides ``(1, 2, 1, 1)``, dilations ``(1, 1, 2, 4)`` and stage widths
 freezing and initialization), so torchvision/mmdet ResNet checkpoints use the
 same parameter names.
 
+``block_with_final_relu=False`` (the paper's setting, that of LIGA-Stereo's
+backbone) drops the ReLU after the residual addition of every block of every
+stage: each stage outputs the unclamped residual sum. The ReLUs of the stem
+and inside the residual branches stay; nothing else changes (stem, bias-free
+convolutions, strided 1x1 shortcut, dilation of every block of a stage).
+
 Stride alignment (``docs/conventions.md``, "Feature maps of stride s"): every
 strided layer is a stride-2 convolution with an odd kernel and "same" padding
 (7x7/3, 3x3/1, 1x1/0), so an input of ``n`` pixels gives ``ceil(n / 2)``
@@ -16,115 +22,17 @@ output pixel ``j`` is therefore centred on image coordinate ``s_i * j`` with
 average-pooling shortcut (``avg_down=True``) would centre the shortcut on
 ``2 j + 0.5`` and is rejected.
 """
-import os.path as osp
 from typing import Dict, List, Optional, Sequence, Union
 
-import torch
 from mmdet3d.registry import MODELS
 from mmdet.models.backbones import ResNet
 from mmdet.models.layers import ResLayer
 from mmengine.logging import print_log
 from mmengine.model.weight_init import update_init_info
-from mmengine.runner import CheckpointLoader
 from torch import nn
 
-
-def load_shape_matched_state_dict(
-        module: nn.Module,
-        state_dict: Dict[str, torch.Tensor]) -> Dict[str, List[str]]:
-    """Load the sub-modules of ``state_dict`` that match in shape and kind.
-
-    Unlike ``load_state_dict(strict=False)``, a shape mismatch skips (and
-    reports) instead of raising. Sub-modules are loaded whole or not at all:
-    a sub-module is skipped if one of its tensors differs in shape, or if
-    the checkpoint holds a tensor the sub-module lacks (another layer type,
-    e.g. a BatchNorm's ``running_mean`` for a GroupNorm of the same name).
-    Tensors only the module has (e.g. ``num_batches_tracked``) may be
-    absent.
-
-    Args:
-        module (nn.Module): The module to load into (in place).
-        state_dict (dict[str, Tensor]): Source tensors by parameter/buffer
-            name, relative to ``module``.
-
-    Returns:
-        dict[str, list[str]]: Sorted names under ``'loaded'``,
-        ``'mismatched'`` (in both but skipped as above: kept as
-        initialized), ``'unexpected'`` (only in ``state_dict``) and
-        ``'missing'`` (only in ``module``).
-    """
-    own = module.state_dict()
-    for name, value in state_dict.items():
-        if not isinstance(value, torch.Tensor):
-            raise ValueError(f'state_dict entry {name!r} is a '
-                             f'{type(value).__name__}, expected a Tensor')
-
-    def owner(name: str) -> str:
-        return name.rpartition('.')[0]
-
-    own_modules = {owner(name) for name in own}
-    common = [name for name in state_dict if name in own]
-    mismatched_modules = {
-        owner(name)
-        for name in common if own[name].shape != state_dict[name].shape
-    } | {
-        owner(name)
-        for name in state_dict
-        if name not in own and owner(name) in own_modules
-    }
-    matched = {
-        name: state_dict[name]
-        for name in common if owner(name) not in mismatched_modules
-    }
-    module.load_state_dict(matched, strict=False)
-    return dict(
-        loaded=sorted(matched),
-        mismatched=sorted(name for name in common if name not in matched),
-        unexpected=sorted(name for name in state_dict if name not in own),
-        missing=sorted(name for name in own if name not in state_dict))
-
-
-def read_local_state_dict(
-        checkpoint: str,
-        prefix: Optional[str] = None) -> Dict[str, torch.Tensor]:
-    """Read a state dict from a local checkpoint file, never downloading.
-
-    Accepts a plain state dict (torchvision style) or a dict holding it under
-    ``'state_dict'`` (mmengine style); a leading ``'module.'`` (DDP) is
-    removed.
-
-    Args:
-        checkpoint (str): Path of a local ``.pth`` file.
-        prefix (str, optional): Keep only the entries under this sub-module
-            name (e.g. ``'backbone.'`` for a detector checkpoint), with the
-            prefix removed.
-
-    Returns:
-        dict[str, Tensor]: The state dict.
-    """
-    if not isinstance(checkpoint, str) or not osp.isfile(checkpoint):
-        raise FileNotFoundError(
-            f'pretrained checkpoint {checkpoint!r} is not a local file '
-            '(DfMResNet loads local files only and never downloads)')
-    ckpt = CheckpointLoader.load_checkpoint(checkpoint, map_location='cpu')
-    if not isinstance(ckpt, dict):
-        raise ValueError(f'{checkpoint}: expected a dict (a state dict or '
-                         f'{{"state_dict": ...}}), got {type(ckpt).__name__}')
-    state_dict = ckpt.get('state_dict', ckpt)
-    state_dict = {
-        (name[len('module.'):] if name.startswith('module.') else name): value
-        for name, value in state_dict.items()
-    }
-    if prefix:
-        prefix = prefix if prefix.endswith('.') else prefix + '.'
-        state_dict = {
-            name[len(prefix):]: value
-            for name, value in state_dict.items() if name.startswith(prefix)
-        }
-        if not state_dict:
-            raise ValueError(
-                f'{checkpoint}: no entry starts with prefix {prefix!r}')
-    return state_dict
+from .pretrained import load_shape_matched_state_dict, read_state_dict
+from .residual_blocks import WITHOUT_FINAL_RELU
 
 
 def _summary(names: Sequence[str]) -> str:
@@ -155,16 +63,23 @@ class DfMResNet(ResNet):
         dilations (Sequence[int]): Dilation of each stage.
             Defaults to (1, 1, 2, 4).
         with_max_pool (bool): Keep ResNet's stem max-pool. Defaults to False.
+        block_with_final_relu (bool): Apply ResNet's ReLU to the output of
+            each residual block (``relu(branch + shortcut)``). False: every
+            block outputs ``branch + shortcut`` (the paper's backbone).
+            Parameter names and shapes are the same either way. Defaults to
+            True.
         norm_cfg (dict): Normalization layers, e.g. ``dict(type='BN')`` or
             ``dict(type='GN', num_groups=32)`` (CPU-distributed training).
             Defaults to BN.
         norm_eval (bool): Freeze BN statistics in training mode. Defaults to
             False (the paper trains the whole network).
         init_cfg (dict | list[dict], optional): mmengine init config. A
-            ``dict(type='Pretrained', checkpoint=PATH, prefix=None)`` entry
-            loads a *local* checkpoint after the from-scratch initialization,
-            keeping only tensors whose names and shapes match (see
-            :meth:`init_weights`). None: from scratch.
+            ``dict(type='Pretrained', checkpoint=CKPT, prefix=None)`` entry
+            loads a checkpoint (a local path, ``'torchvision://resnet34'``
+            or an http(s) URL; see
+            :func:`~dfm.models.backbones.pretrained.read_state_dict`) after the
+            from-scratch initialization, keeping only tensors whose names and
+            shapes match (see :meth:`init_weights`). None: from scratch.
         **kwargs: Other arguments of mmdet's ``ResNet`` (``stem_channels``,
             ``deep_stem``, ``frozen_stages``, ``out_indices``, ``with_cp``,
             ``zero_init_residual``, ...).
@@ -176,6 +91,7 @@ class DfMResNet(ResNet):
                  strides: Sequence[int] = (1, 2, 1, 1),
                  dilations: Sequence[int] = (1, 1, 2, 4),
                  with_max_pool: bool = False,
+                 block_with_final_relu: bool = True,
                  norm_cfg: dict = dict(type='BN', requires_grad=True),
                  norm_eval: bool = False,
                  init_cfg: Optional[Union[dict, List[dict]]] = None,
@@ -198,6 +114,7 @@ class DfMResNet(ResNet):
         other_init_cfgs = self._other_init_cfgs(init_cfg)
         # read by make_res_layer while ResNet.__init__ builds the stages
         self.stage_channels = tuple(stage_channels)
+        self.block_with_final_relu = block_with_final_relu
         super().__init__(
             depth=depth,
             strides=strides,
@@ -240,13 +157,16 @@ class DfMResNet(ResNet):
 
         ``ResNet.__init__`` calls this once per stage, in order, with
         ``planes = base_channels * 2**i``; the width and the input width are
-        replaced by ``stage_channels``.
+        replaced by ``stage_channels``, and the block by its variant without
+        the final ReLU when ``block_with_final_relu`` is False.
         """
         stage = len(self.res_layers)
         if stage > 0:
             kwargs['inplanes'] = (
                 self.stage_channels[stage - 1] * self.block.expansion)
         kwargs['planes'] = self.stage_channels[stage]
+        if not self.block_with_final_relu:
+            kwargs['block'] = WITHOUT_FINAL_RELU[kwargs['block']]
         return ResLayer(**kwargs)
 
     def train(self, mode: bool = True) -> 'DfMResNet':
@@ -257,26 +177,30 @@ class DfMResNet(ResNet):
         return self
 
     def init_weights(self) -> None:
-        """Initialize from scratch, then overlay a local pretrained file.
+        """Initialize from scratch, then overlay a pretrained checkpoint.
 
         With a ``Pretrained`` entry in ``init_cfg``, the tensors of the
         checkpoint whose names and shapes match are copied; the others keep
-        the from-scratch initialization. From a torchvision/mmdet ResNet-34
-        checkpoint this loads the stem (``conv1``, ``bn1``), ``layer1`` and
-        ``layer2`` (same shapes); ``layer3``/``layer4`` (128 wide here
-        instead of 256/512, and without ``layer3.0.downsample``) and ``fc``
-        are skipped; so are the norm layers when ``norm_cfg`` is not BN.
-        The counts are logged, the names kept in
+        the from-scratch initialization (mmdet's: Kaiming convolutions, unit
+        norms, zero last norm of each block with ``zero_init_residual``).
+        From a torchvision/mmdet ResNet-34 checkpoint with the paper's
+        ``stage_channels`` this loads the stem (``conv1``, ``bn1``),
+        ``layer1`` and ``layer2`` whole (same shapes); every tensor of
+        ``layer3``/``layer4`` (128 wide here instead of 256/512, so every
+        convolution and norm differs in shape) keeps its initialization;
+        ``fc`` and ``layer3.0``/``layer4.0.downsample`` (absent here) are
+        ignored; with a ``norm_cfg`` other than BN the norm layers are
+        skipped too. The counts are logged, the names kept in
         ``self.pretrained_load_report`` (see
-        :func:`load_shape_matched_state_dict`).
+        :func:`~dfm.models.backbones.pretrained.load_shape_matched_state_dict`).
         """
         was_initialized = self._is_init
         super().init_weights()
         if was_initialized or self.pretrained_cfg is None:
             return
         checkpoint = self.pretrained_cfg['checkpoint']
-        state_dict = read_local_state_dict(checkpoint,
-                                           self.pretrained_cfg.get('prefix'))
+        state_dict = read_state_dict(checkpoint,
+                                     self.pretrained_cfg.get('prefix'))
         report = load_shape_matched_state_dict(self, state_dict)
         self.pretrained_load_report = report
         print_log(
