@@ -12,26 +12,45 @@ where the best-scoring depth *agrees* with the LiDAR depth
 candidate counts as a disagreement). The re-estimated pose is
 ``estimate_cur2prev_pnp`` on SIFT matches backed by the LiDAR depth map.
 
+With ``--cost-volume`` it measures the project's ``TemporalCostVolume``
+instead: the current "features" are the gray image at the stride-4 pixels
+(``gray[::4, ::4]``, as the model's ``geo`` is ``geo_full[..., ::4, ::4]``),
+the preceding ones the gray preceding image read at ``source_stride`` 1 (the
+full-resolution map) or 4 (its stride-4 pixels); per candidate depth
+(``--cv-num-depths``, default the model's 72 bins over [2, 59.6] m) the
+windowed NCC of the current map and the warped map over a ``--cv-patch``
+window of the stride-4 grid picks the best depth of every stride-4 pixel,
+scored on the same textured LiDAR pixels as the stride-4 sweep above.
+
 Usage:
     python tools/eval_real_pair_sweep.py [--data-dir DIR] \
         [--prev 000008_03.png] [--strides 1 4] [--patches 11 7]
+    python tools/eval_real_pair_sweep.py --cost-volume \
+        [--source-strides 1 4] [--cv-patch 7] [--cv-num-depths 72]
 """
 import argparse
 import pickle
 import time
 from pathlib import Path
+from typing import Tuple
 
 import cv2
 import numpy as np
 import torch
+import torch.nn.functional as F
+from torch import Tensor
 
-from dfm.geometry import (depth_bin_centers, estimate_cur2prev_pnp,
+from dfm.geometry import (INVALID_SCORE, depth_bin_centers,
+                          estimate_cur2prev_pnp, gray_feature_map,
                           lidar_depth_map, ncc_plane_sweep, patch_std,
                           relative_pose, rigid_inverse, rotation_angle_deg)
+from dfm.models.cost_volume import TemporalCostVolume
 
 DEFAULT_DATA_DIR = (
     Path(__file__).resolve().parents[1].parent / 'shared' / 'data' /
     'kitti_temporal_sample')
+#: volume stride of the cost-volume mode (the model's ``geo`` stride)
+CV_STRIDE = 4
 
 
 def load_pair(data_dir: Path, prev_name: str) -> dict:
@@ -69,6 +88,157 @@ def load_pair(data_dir: Path, prev_name: str) -> dict:
         lidar2img=lidar2img,
         cur2prev_stored=relative_pose(info['image']['cam2global'],
                                       sweeps[0]['cam2global']))
+
+
+def _box_mean(x: Tensor, patch: int) -> Tensor:
+    """Mean of ``(N, C, h, w)`` over ``patch x patch`` windows, truncated at
+    the borders (two separable ``avg_pool2d``)."""
+    pad = patch // 2
+    x = F.avg_pool2d(
+        x, (1, patch), stride=1, padding=(0, pad), count_include_pad=False)
+    return F.avg_pool2d(
+        x, (patch, 1), stride=1, padding=(pad, 0), count_include_pad=False)
+
+
+def _standardized(feat: Tensor) -> Tensor:
+    """Zero mean, unit std (NCC is invariant to it; it keeps the float32
+    ``E[x^2] - E[x]^2`` variances well conditioned)."""
+    return (feat - feat.mean()) / feat.std().clamp_min(1e-6)
+
+
+def cost_volume_ncc_sweep(img_cur: np.ndarray,
+                          img_prev: np.ndarray,
+                          cur2prev: np.ndarray,
+                          cam2img: np.ndarray,
+                          depth_cfg: dict,
+                          source_stride: int,
+                          patch: int = 7) -> Tuple[Tensor, Tensor]:
+    """Best depth of every stride-4 pixel through ``TemporalCostVolume``.
+
+    The current map is ``gray(img_cur)[::4, ::4]``; the preceding map is
+    ``gray(img_prev)[::s, ::s]`` for ``s = source_stride``, warped by
+    :meth:`TemporalCostVolume.warp` (stride 4, ``source_stride`` s) to every
+    candidate depth. Per depth, the NCC of the two maps over ``patch x
+    patch`` windows of the stride-4 grid (box filters, all depths at once)
+    scores the candidate; a candidate is valid where every warped sample of
+    its window is.
+
+    Args:
+        img_cur: ``(H, W, 3)`` or ``(H, W)`` current image.
+        img_prev: preceding image of the same size.
+        cur2prev: ``(4, 4)`` rigid current -> preceding camera transform.
+        cam2img: ``(4, 4)`` projection of both images.
+        depth_cfg: ``dict(min, max, num_bins)`` of the cost volume.
+        source_stride: 1 or 4 (a divisor of 4).
+        patch: odd NCC window in stride-4 pixels.
+
+    Returns:
+        tuple: ``best_depth`` ``(ceil(H / 4), ceil(W / 4))`` float32 (0 where
+        no candidate is valid) and its NCC ``score`` (``INVALID_SCORE``
+        there).
+    """
+    if int(patch) != patch or patch < 3 or patch % 2 == 0:
+        raise ValueError(f'patch must be an odd integer >= 3, got {patch}')
+    gray_cur, gray_prev = gray_feature_map(img_cur), gray_feature_map(img_prev)
+    if gray_cur.shape != gray_prev.shape:
+        raise ValueError(f'img_prev: expected the shape of img_cur '
+                         f'{tuple(gray_cur.shape)}, got '
+                         f'{tuple(gray_prev.shape)}')
+    volume = TemporalCostVolume(
+        depth_cfg=depth_cfg, stride=CV_STRIDE, source_stride=source_stride)
+    cur = _standardized(gray_cur[::CV_STRIDE, ::CV_STRIDE])[None, None]
+    prev = _standardized(gray_prev[::source_stride, ::source_stride])
+    cams = torch.as_tensor(np.asarray(cam2img,
+                                      dtype=np.float64)).expand(1, 2, 4, 4)
+    pose = torch.as_tensor(np.asarray(cur2prev, dtype=np.float64))
+    warped, valid = volume.warp(prev[None, None, None], cams,
+                                pose.expand(1, 1, 4, 4), tuple(gray_cur.shape))
+    warped = warped[0].transpose(0, 1)  # (D, 1, h, w)
+    invalid = (~valid[0]).to(warped.dtype)[:, None]
+    mean_cur = _box_mean(cur, patch)
+    var_cur = (_box_mean(cur * cur, patch) - mean_cur**2).clamp_min(0)
+    mean_prev, mean_sq_prev, mean_cross, invalid_frac = _box_mean(
+        torch.cat([warped, warped * warped, cur * warped, invalid], dim=1),
+        patch).split(
+            1, dim=1)
+    var_prev = (mean_sq_prev - mean_prev**2).clamp_min(0)
+    ncc = (mean_cross - mean_cur * mean_prev) / torch.sqrt(var_cur * var_prev +
+                                                           1e-8)
+    # one invalid sample makes the fraction >= 1 / patch^2
+    ncc = torch.where(invalid_frac < 0.5 / patch**2, ncc.clamp(-1, 1),
+                      ncc.new_tensor(INVALID_SCORE))[:, 0]
+    score, index = ncc.max(dim=0)
+    best_depth = torch.where(score > INVALID_SCORE, volume.depths[index],
+                             volume.depths.new_zeros(()))
+    return best_depth, score
+
+
+def _textured_lidar(pair: dict, patch: int, stride: int,
+                    args: argparse.Namespace) -> Tuple[Tensor, Tensor]:
+    """Stride-``stride`` LiDAR depth and the mask of its textured pixels."""
+    depth_lidar = torch.from_numpy(
+        lidar_depth_map(pair['points'], pair['lidar2img'],
+                        pair['img_cur'].shape[:2], stride))
+    mask = ((depth_lidar >= args.depth_min)
+            & (depth_lidar <= args.depth_max)
+            & (patch_std(pair['img_cur'], patch, stride) > args.min_std))
+    return depth_lidar, mask
+
+
+def _agreement(best_depth: Tensor, depth_lidar: Tensor, mask: Tensor,
+               args: argparse.Namespace) -> float:
+    rel_err = (best_depth -
+               depth_lidar).abs() / depth_lidar.clamp(min=args.depth_min)
+    return (rel_err[mask] < args.rel_tol).float().mean().item()
+
+
+def evaluate_classical(pair: dict, poses: dict,
+                       args: argparse.Namespace) -> None:
+    """Table of ``ncc_plane_sweep`` per stride and pose."""
+    depths = depth_bin_centers(args.depth_min, args.depth_max, args.num_depths)
+    print(f'{"stride":>6} {"patch":>5} {"pose":>12} {"textured px":>11} '
+          f'{"agreement":>9} {"time s":>6}')
+    for stride, patch in zip(args.strides, args.patches):
+        depth_lidar, mask = _textured_lidar(pair, patch, stride, args)
+        for name, cur2prev in poses.items():
+            start = time.perf_counter()
+            best_depth, _ = ncc_plane_sweep(
+                pair['img_cur'],
+                pair['img_prev'],
+                cur2prev,
+                pair['cam2img'],
+                pair['cam2img'],
+                depths,
+                patch=patch,
+                stride=stride)
+            elapsed = time.perf_counter() - start
+            agreement = _agreement(best_depth, depth_lidar, mask, args)
+            print(f'{stride:>6} {patch:>5} {name:>12} {int(mask.sum()):>11} '
+                  f'{agreement:>9.3f} {elapsed:>6.1f}')
+
+
+def evaluate_cost_volume(pair: dict, poses: dict,
+                         args: argparse.Namespace) -> None:
+    """Table of :func:`cost_volume_ncc_sweep` per source stride and pose."""
+    depth_cfg = dict(
+        min=args.depth_min, max=args.depth_max, num_bins=args.cv_num_depths)
+    depth_lidar, mask = _textured_lidar(pair, args.cv_patch, CV_STRIDE, args)
+    print(f'TemporalCostVolume: stride {CV_STRIDE}, {args.cv_num_depths} '
+          f'depths over [{args.depth_min}, {args.depth_max}] m, NCC patch '
+          f'{args.cv_patch}, {torch.get_num_threads()} threads')
+    print(f'{"source_stride":>13} {"pose":>12} {"textured px":>11} '
+          f'{"agreement":>9} {"time s":>6}')
+    for source_stride in args.source_strides:
+        for name, cur2prev in poses.items():
+            start = time.perf_counter()
+            best_depth, _ = cost_volume_ncc_sweep(pair['img_cur'],
+                                                  pair['img_prev'], cur2prev,
+                                                  pair['cam2img'], depth_cfg,
+                                                  source_stride, args.cv_patch)
+            elapsed = time.perf_counter() - start
+            agreement = _agreement(best_depth, depth_lidar, mask, args)
+            print(f'{source_stride:>13} {name:>12} {int(mask.sum()):>11} '
+                  f'{agreement:>9.3f} {elapsed:>6.2f}')
 
 
 def main() -> None:
@@ -111,9 +281,36 @@ def main() -> None:
         type=float,
         default=0.1,
         help='agreement: |d_best - d_lidar| / d_lidar below this')
+    parser.add_argument(
+        '--cost-volume',
+        action='store_true',
+        help='measure TemporalCostVolume (stride 4) instead of the '
+        'classical sweep')
+    parser.add_argument(
+        '--source-strides',
+        type=int,
+        nargs='+',
+        default=[1, 4],
+        help='--cost-volume: strides of the sampled preceding map (1: full '
+        'resolution, 4: the stride-4 pixels)')
+    parser.add_argument(
+        '--cv-patch',
+        type=int,
+        default=7,
+        help='--cost-volume: NCC patch in stride-4 pixels')
+    parser.add_argument(
+        '--cv-num-depths',
+        type=int,
+        default=72,
+        help='--cost-volume: uniform candidate depths over [--depth-min, '
+        '--depth-max] (default: the model\'s 72 bins)')
     args = parser.parse_args()
     if len(args.patches) != len(args.strides):
         parser.error('give one --patches value per --strides value')
+    bad = [s for s in args.source_strides if s < 1 or CV_STRIDE % s]
+    if bad:
+        parser.error(f'--source-strides: expected divisors of {CV_STRIDE}, '
+                     f'got {bad}')
 
     pair = load_pair(args.data_dir, args.prev)
     hw = pair['img_cur'].shape[:2]
@@ -135,33 +332,11 @@ def main() -> None:
           f'difference {np.round(cur2prev_est[:3, 3] - stored[:3, 3], 4)} m '
           f'(norm {np.linalg.norm(cur2prev_est[:3, 3] - stored[:3, 3]):.4f})')
 
-    depths = depth_bin_centers(args.depth_min, args.depth_max, args.num_depths)
     poses = dict(identity=np.eye(4), stored=stored, re_estimated=cur2prev_est)
-    print(f'{"stride":>6} {"patch":>5} {"pose":>12} {"textured px":>11} '
-          f'{"agreement":>9} {"time s":>6}')
-    for stride, patch in zip(args.strides, args.patches):
-        depth_lidar = torch.from_numpy(
-            lidar_depth_map(pair['points'], pair['lidar2img'], hw, stride))
-        mask = ((depth_lidar >= args.depth_min)
-                & (depth_lidar <= args.depth_max)
-                & (patch_std(pair['img_cur'], patch, stride) > args.min_std))
-        for name, cur2prev in poses.items():
-            start = time.perf_counter()
-            best_depth, _ = ncc_plane_sweep(
-                pair['img_cur'],
-                pair['img_prev'],
-                cur2prev,
-                pair['cam2img'],
-                pair['cam2img'],
-                depths,
-                patch=patch,
-                stride=stride)
-            elapsed = time.perf_counter() - start
-            rel_err = (best_depth - depth_lidar).abs() / depth_lidar.clamp(
-                min=args.depth_min)
-            agreement = (rel_err[mask] < args.rel_tol).float().mean().item()
-            print(f'{stride:>6} {patch:>5} {name:>12} {int(mask.sum()):>11} '
-                  f'{agreement:>9.3f} {elapsed:>6.1f}')
+    if args.cost_volume:
+        evaluate_cost_volume(pair, poses, args)
+    else:
+        evaluate_classical(pair, poses, args)
 
 
 if __name__ == '__main__':

@@ -9,6 +9,9 @@ prints the full- and quarter-resolution figures):
 - *agreement*: the best-scoring candidate depth ``d_best`` satisfies
   ``|d_best - d_lidar| / d_lidar < 0.1``.
 """
+import importlib.util
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -142,23 +145,38 @@ STRIDE, PATCH, MIN_STD, REL_TOL = 4, 7, 10.0, 0.1
 DEPTH_MIN, DEPTH_MAX, NUM_DEPTHS = 2.0, 59.6, 72  # the paper's 1/4 volume
 
 
-@pytest.fixture(scope='module')
-def real_pair(real_kitti_pair):
-    img_cur, img_prev = real_kitti_pair['img_cur'], real_kitti_pair['img_prev']
-    points, cam2img = real_kitti_pair['points'], real_kitti_pair['cam2img']
-    lidar2img = cam2img @ real_kitti_pair['lidar2cam']
-    hw = img_cur.shape[:2]
-    cur2prev_est = real_kitti_pair['cur2prev_re_estimated']
-    est_info = real_kitti_pair['estimation_info']
-    poses = dict(
+def _poses(real_kitti_pair):
+    return dict(
         identity=np.eye(4),
         stored=real_kitti_pair['cur2prev_stored'],
-        re_estimated=cur2prev_est)
+        re_estimated=real_kitti_pair['cur2prev_re_estimated'])
 
+
+@pytest.fixture(scope='module')
+def textured_lidar(real_kitti_pair):
+    """Stride-4 LiDAR depth ``(94, 311)`` and its textured pixels."""
+    img_cur, cam2img = real_kitti_pair['img_cur'], real_kitti_pair['cam2img']
     depth_lidar = torch.from_numpy(
-        lidar_depth_map(points, lidar2img, hw, STRIDE))
+        lidar_depth_map(real_kitti_pair['points'],
+                        cam2img @ real_kitti_pair['lidar2cam'],
+                        img_cur.shape[:2], STRIDE))
     textured = ((depth_lidar >= DEPTH_MIN) & (depth_lidar <= DEPTH_MAX)
                 & (patch_std(img_cur, PATCH, STRIDE) > MIN_STD))
+    return depth_lidar, textured
+
+
+def _agreement(best, depth_lidar, textured):
+    rel_err = (best - depth_lidar).abs() / depth_lidar.clamp(DEPTH_MIN)
+    return (rel_err[textured] < REL_TOL).float().mean().item()
+
+
+@pytest.fixture(scope='module')
+def real_pair(real_kitti_pair, textured_lidar):
+    img_cur, img_prev = real_kitti_pair['img_cur'], real_kitti_pair['img_prev']
+    cam2img = real_kitti_pair['cam2img']
+    est_info = real_kitti_pair['estimation_info']
+    poses = _poses(real_kitti_pair)
+    depth_lidar, textured = textured_lidar
     depths = depth_bin_centers(DEPTH_MIN, DEPTH_MAX, NUM_DEPTHS)
     agreement = {}
     for name, cur2prev in poses.items():
@@ -171,8 +189,7 @@ def real_pair(real_kitti_pair):
             depths,
             patch=PATCH,
             stride=STRIDE)
-        rel_err = (best - depth_lidar).abs() / depth_lidar.clamp(DEPTH_MIN)
-        agreement[name] = (rel_err[textured] < REL_TOL).float().mean().item()
+        agreement[name] = _agreement(best, depth_lidar, textured)
     return dict(
         poses=poses,
         est_info=est_info,
@@ -199,7 +216,7 @@ def test_real_pair_pose_re_estimate(real_pair):
 
 def test_real_pair_sweep_agrees_with_lidar(real_pair):
     agree = real_pair['agreement']
-    # Measured over 7197 textured LiDAR cells: identity 0.033, stored 0.152,
+    # Measured over 7197 textured LiDAR cells: identity 0.049, stored 0.152,
     # re-estimated 0.487 (``tools/eval_real_pair_sweep.py --strides 4
     # --patches 7 --num-depths 72``; at full resolution the stored pose
     # drops to 0.076 and the re-estimated one rises to 0.61).
@@ -210,3 +227,58 @@ def test_real_pair_sweep_agrees_with_lidar(real_pair):
     assert agree['identity'] < 0.10
     assert agree['identity'] < 0.5 * agree['re_estimated']
     assert agree['identity'] < agree['stored']
+
+
+def _load_tool(name):
+    """A script of ``tools/`` as a module (loaded from its file)."""
+    path = Path(__file__).resolve().parents[2] / 'tools' / f'{name}.py'
+    spec = importlib.util.spec_from_file_location(f'dfm_tools_{name}', path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_real_pair_cost_volume_full_resolution_source(real_kitti_pair,
+                                                      textured_lidar):
+    """``TemporalCostVolume`` (stride 4) as a matcher: windowed NCC of the
+    current ``gray[::4, ::4]`` against the preceding gray image warped from
+    the full-resolution map (``source_stride=1``) or from its stride-4
+    pixels (``source_stride=4``), 72 bins, 7x7 window.
+
+    Measured (``tools/eval_real_pair_sweep.py --cost-volume``, 7197 textured
+    LiDAR cells; source_stride 1 / 4): identity 0.058 / 0.055, stored
+    0.128 / 0.135, re-estimated 0.512 / 0.444. The full-resolution source
+    gains ~7 points only with the re-estimated pose: the stored pose's
+    ~1.5 stride-4 px misregistration limits both sources alike (patches 5,
+    9, 11 and 288 bins give the same picture). Catches a source map read at
+    the wrong scale (full-resolution agreement would fall to the identity
+    level) or a half-pixel offset of the full-resolution source (measured:
+    the gap falls to 0.028)."""
+    sweep = _load_tool('eval_real_pair_sweep').cost_volume_ncc_sweep
+    depth_lidar, textured = textured_lidar
+    assert textured.shape == (94, 311)
+    depth_cfg = dict(min=DEPTH_MIN, max=DEPTH_MAX, num_bins=NUM_DEPTHS)
+    agree = {}
+    for name, cur2prev in _poses(real_kitti_pair).items():
+        for source_stride in (1, 4):
+            best, score = sweep(real_kitti_pair['img_cur'],
+                                real_kitti_pair['img_prev'], cur2prev,
+                                real_kitti_pair['cam2img'], depth_cfg,
+                                source_stride, PATCH)
+            assert best.shape == score.shape == (94, 311)
+            assert torch.isfinite(score).all()
+            agree[name, source_stride] = _agreement(best, depth_lidar,
+                                                    textured)
+    gap = agree['re_estimated', 1] - agree['re_estimated', 4]
+    # measured gap 0.068: assert half of it
+    assert gap > 0.034
+    assert agree['re_estimated', 1] > 0.45
+    for source_stride in (1, 4):
+        stored = agree['stored', source_stride]
+        identity = agree['identity', source_stride]
+        assert agree['re_estimated', source_stride] > stored + 0.25
+        # the pose carries real signal: identity (no parallax) is chance
+        assert identity < 0.10
+        assert identity < stored - 0.05
+    # with the stored pose the sources agree alike (measured 0.007 apart)
+    assert abs(agree['stored', 1] - agree['stored', 4]) < 0.03
