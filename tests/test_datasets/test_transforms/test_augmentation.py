@@ -1,6 +1,8 @@
 """Multi-frame augmentation transforms: every pixel matrix against the real
 pixel operation, the canonical-space identity (property-based), boxes and
-points following the images, per-frame photometric distortion, bad input."""
+points following the images, the photometric distortion (per frame or one
+draw per sample), bad input."""
+import copy
 import os
 import pickle
 
@@ -503,23 +505,40 @@ def test_real_kitti_lidar_stays_on_its_pixels(shared_sample_dir):
 
 
 # --------------------------------------------------------------------------
-# (4) photometric distortion: independent per frame, geometry untouched
+# (4) photometric distortion: per frame or once per sample, geometry untouched
+
+
+def _photometric_input(seed: int = 5) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.integers(30, 220, (40, 60, 3), dtype=np.uint8)
+
+
+def _non_image_items(results: dict) -> dict:
+    return {k: copy.deepcopy(v) for k, v in results.items() if k != 'img'}
+
+
+def _assert_same_items(before: dict, after: dict) -> None:
+    assert set(before) == set(after) - {'img'}
+    for key, value in before.items():
+        if isinstance(value, list):
+            for a, b in zip(value, after[key]):
+                np.testing.assert_array_equal(a, b)
+        else:
+            np.testing.assert_array_equal(value, after[key])
 
 
 def test_photometric_distortion_is_per_frame():
-    rng = np.random.default_rng(5)
-    img = rng.integers(30, 220, (40, 60, 3), dtype=np.uint8)
+    img = _photometric_input()
     differing = 0
     for seed in range(10):
         np.random.seed(seed)
         results = make_results([img, img, img])
-        cam2img = [c.copy() for c in results['cam2img']]
+        before = _non_image_items(results)
         results = build('MultiFramePhotoMetricDistortion').transform(results)
         out = results['img']
         assert all(o.dtype == np.float32 and o.shape == img.shape for o in out)
         differing += not np.allclose(out[0], out[1])
-        for before, after in zip(cam2img, results['cam2img']):
-            np.testing.assert_array_equal(before, after)
+        _assert_same_items(before, results)
     assert differing >= 5
 
     # brightness only: every frame gets its own constant offset
@@ -538,6 +557,89 @@ def test_photometric_distortion_is_per_frame():
             assert abs(delta.flat[0]) <= 32
             offsets.add(round(float(delta.flat[0]), 3))
     assert len(offsets) > 6
+
+
+def test_photometric_distortion_shared_across_frames():
+    """One draw per sample: identical frames stay identical (the swap
+    included), every sample gets a new draw, the geometry is untouched."""
+    img = _photometric_input()
+    shared = MultiFramePhotoMetricDistortion(
+        channel_swap_prob=0.5, share_across_frames=True)
+    outputs = []
+    for seed in range(20):
+        np.random.seed(seed)
+        results = make_results([img, img, img])
+        before = _non_image_items(results)
+        out = shared.transform(results)['img']
+        assert all(o.dtype == np.float32 and o.shape == img.shape for o in out)
+        np.testing.assert_array_equal(out[0], out[1])
+        np.testing.assert_array_equal(out[0], out[2])
+        _assert_same_items(before, results)
+        outputs.append(out[0])
+    distinct = {o.tobytes() for o in outputs}
+    assert len(distinct) >= 15
+
+    # brightness + contrast: a frame and a copy 10 grey levels brighter
+    # keep a difference of exactly 10 * alpha (one alpha for both frames)
+    affine = MultiFramePhotoMetricDistortion(
+        saturation_range=(1., 1.), hue_delta=0, share_across_frames=True)
+    brighter = img.astype(np.float32) + 10.
+    alphas = set()
+    for seed in range(20):
+        np.random.seed(seed)
+        out = affine.transform(
+            make_results([img.astype(np.float32), brighter]))['img']
+        diff = out[1].astype(np.float64) - out[0]
+        alpha = diff.mean() / 10.
+        # float32 outputs below 512 (ulp 3.1e-5), rounded by the add, the
+        # multiply and cv2's float32 HSV round trip of the drawn no-op
+        # saturation (1.0) and hue (0) steps (measured <= 1.1e-4 on these
+        # values): a few ulps per output
+        np.testing.assert_allclose(diff, 10. * alpha, atol=1e-3)
+        assert 0.5 - 1e-6 <= alpha <= 1.5 + 1e-6
+        alphas.add(round(alpha, 4))
+    assert len(alphas) >= 5  # contrast drawn in about half of the samples
+
+
+def test_photometric_channel_swap():
+    """With ``channel_swap_prob=1`` and the other steps off, the output is a
+    permutation of the input channels; all 6 occur, per frame when not
+    shared."""
+    img = _photometric_input()
+    swap_only = dict(
+        brightness_delta=0,
+        contrast_range=(1., 1.),
+        saturation_range=(1., 1.),
+        hue_delta=0,
+        channel_swap_prob=1.)
+    orders = set()
+    frames_differ = 0
+    for seed in range(40):
+        np.random.seed(seed)
+        out = MultiFramePhotoMetricDistortion(**swap_only).transform(
+            make_results([img, img]))['img']
+        frame_orders = []
+        for frame in out:
+            # up to cv2's float32 HSV round trip of the no-op colour steps
+            # (<= 1.1e-4 here)
+            order = [
+                next(
+                    c for c in range(3)
+                    if np.allclose(frame[..., i], img[..., c], atol=1e-3))
+                for i in range(3)
+            ]
+            assert sorted(order) == [0, 1, 2]
+            frame_orders.append(tuple(order))
+        orders.update(frame_orders)
+        frames_differ += frame_orders[0] != frame_orders[1]
+    assert len(orders) == 6
+    assert frames_differ >= 15  # 5/6 of the pairs in expectation
+    never = MultiFramePhotoMetricDistortion(
+        **dict(swap_only, channel_swap_prob=0.))
+    for seed in range(10):
+        np.random.seed(seed)
+        out = never.transform(make_results([img]))['img'][0]
+        np.testing.assert_allclose(out, img, atol=1e-3)
 
 
 # --------------------------------------------------------------------------
@@ -609,6 +711,8 @@ def test_bad_annotations_and_missing_motion():
     dict(type='MultiFrameRandomFlip', prob=1.5),
     dict(type='MultiFramePhotoMetricDistortion', contrast_range=(1.5, 0.5)),
     dict(type='MultiFramePhotoMetricDistortion', hue_delta=-1),
+    dict(type='MultiFramePhotoMetricDistortion', channel_swap_prob=1.5),
+    dict(type='MultiFramePhotoMetricDistortion', share_across_frames='yes'),
 ])
 def test_invalid_config(cfg):
     with pytest.raises(ValueError):

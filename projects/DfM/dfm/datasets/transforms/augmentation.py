@@ -1,12 +1,13 @@
 """Multi-frame geometric image augmentation expressed as geometry.
 
 The same random flip, resize, crop and padding is applied to the current
-frame and to every preceding frame of a sample (photometric distortion,
-drawn independently per frame, is in ``photometric_distortion.py``). Every
-geometric transform is a 3x3 pixel matrix ``A`` (original pixel ->
-augmented pixel, built by ``dfm.geometry.image_transform``) following the
-pixel convention of ``projects/DfM/docs/conventions.md`` (pixel centres at
-integer coordinates, the image spans ``[-0.5, W - 0.5]``):
+frame and to every preceding frame of a sample (the photometric
+distortion, drawn per frame or once per sample, is in
+``photometric_distortion.py``). Every geometric transform is a 3x3 pixel
+matrix ``A`` (original pixel -> augmented pixel, built by
+``dfm.geometry.image_transform``) following the pixel convention of
+``projects/DfM/docs/conventions.md`` (pixel centres at integer
+coordinates, the image spans ``[-0.5, W - 0.5]``):
 
 - flip: ``u' = W - 1 - u``,
 - resize ``(H, W) -> (H', W')`` (``mmcv.imresize``, cv2 bilinear, half-pixel

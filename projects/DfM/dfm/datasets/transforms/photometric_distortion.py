@@ -1,5 +1,5 @@
-"""Photometric distortion of multi-frame samples, drawn independently for
-every frame; the geometry is unchanged (the geometric augmentation is in
+"""Photometric distortion of multi-frame samples, drawn per frame or once per
+sample; the geometry is unchanged (the geometric augmentation is in
 ``augmentation.py``)."""
 from typing import List, Sequence
 
@@ -14,14 +14,25 @@ __all__ = ['MultiFramePhotoMetricDistortion']
 
 @TRANSFORMS.register_module()
 class MultiFramePhotoMetricDistortion(BaseTransform):
-    """Photometric distortion drawn independently for every frame.
+    """mmdet's ``PhotoMetricDistortion`` on every frame of a sample.
 
-    Per frame, as mmdet's ``PhotoMetricDistortion`` and with its parameters,
-    each step with probability 0.5: brightness, contrast (before or after the
-    colour steps), saturation and hue (in HSV). mmdet's random channel swap
-    is not applied: a different channel order per frame would break the
-    photometric consistency that matching relies on. Images must be 3-channel
-    BGR; they come out float32. Geometry is unchanged.
+    The steps and parameters of mmdet's transform, each with probability
+    0.5: brightness offset, contrast factor (before or after the colour
+    steps, a fair coin), saturation factor and hue offset (in HSV), then,
+    with probability ``channel_swap_prob``, a uniformly random permutation
+    of the three channels (the identity included, as in mmdet, which uses
+    0.5). The saturation is clipped to ``[0, 1]`` as mmdet 3.x does (2.x
+    lets a factor > 1 push colours below 0).
+
+    ``share_across_frames=False`` draws every frame independently: what the
+    DfM release does, whose ``VideoPipeline`` reruns mmdet's transform on
+    each frame. ``True`` draws once per sample and applies the same
+    distortion to every frame, so the frames stay photometrically consistent
+    (identical frames give identical outputs; a channel swap, if drawn, is
+    the same in all of them).
+
+    Images must be 3-channel BGR; they come out float32, values not clipped.
+    Geometry and metainfo are unchanged.
 
     Args:
         brightness_delta: >= 0, brightness offset drawn from
@@ -30,13 +41,19 @@ class MultiFramePhotoMetricDistortion(BaseTransform):
         saturation_range: ``(low, high)`` with ``0 <= low <= high``.
         hue_delta: in ``[0, 180]``, hue offset in degrees drawn from
             ``U(-delta, delta)``.
+        channel_swap_prob: in ``[0, 1]``, probability of the channel
+            permutation.
+        share_across_frames: one draw for all frames of a sample (True) or
+            one per frame (False).
     """
 
     def __init__(self,
                  brightness_delta: float = 32,
                  contrast_range: Sequence[float] = (0.5, 1.5),
                  saturation_range: Sequence[float] = (0.5, 1.5),
-                 hue_delta: float = 18) -> None:
+                 hue_delta: float = 18,
+                 channel_swap_prob: float = 0.,
+                 share_across_frames: bool = False) -> None:
         if not brightness_delta >= 0:
             raise ValueError(
                 f'brightness_delta must be >= 0, got {brightness_delta}')
@@ -47,31 +64,43 @@ class MultiFramePhotoMetricDistortion(BaseTransform):
                                  f'<= high, got {tuple(rng)}')
         if not 0 <= hue_delta <= 180:
             raise ValueError(f'hue_delta must be in [0, 180], got {hue_delta}')
+        if not 0 <= channel_swap_prob <= 1:
+            raise ValueError('channel_swap_prob must be in [0, 1], got '
+                             f'{channel_swap_prob}')
+        if not isinstance(share_across_frames, bool):
+            raise ValueError('share_across_frames must be a bool, got '
+                             f'{share_across_frames!r}')
         self.brightness_delta = float(brightness_delta)
         self.contrast_range = (float(contrast_range[0]),
                                float(contrast_range[1]))
         self.saturation_range = (float(saturation_range[0]),
                                  float(saturation_range[1]))
         self.hue_delta = float(hue_delta)
+        self.channel_swap_prob = float(channel_swap_prob)
+        self.share_across_frames = share_across_frames
+
+    def _draw(self) -> dict:
+        """One frame's parameters (None: the step is skipped)."""
+        flags = np.random.randint(2, size=4).astype(bool)
+        swap = np.random.rand() < self.channel_swap_prob
+        return dict(
+            contrast_first=bool(np.random.randint(2)),
+            brightness=np.random.uniform(-self.brightness_delta,
+                                         self.brightness_delta)
+            if flags[0] else None,
+            contrast=np.random.uniform(
+                *self.contrast_range) if flags[1] else None,
+            saturation=np.random.uniform(
+                *self.saturation_range) if flags[2] else None,
+            hue=np.random.uniform(-self.hue_delta, self.hue_delta)
+            if flags[3] else None,
+            channel_order=np.random.permutation(3) if swap else None)
 
     @cache_randomness
     def _sample_params(self, num_frames: int) -> List[dict]:
-        params = []
-        for _ in range(num_frames):
-            flags = np.random.randint(2, size=5).astype(bool)
-            params.append(
-                dict(
-                    contrast_first=bool(np.random.randint(2)),
-                    brightness=np.random.uniform(-self.brightness_delta,
-                                                 self.brightness_delta)
-                    if flags[0] else None,
-                    contrast=np.random.uniform(
-                        *self.contrast_range) if flags[1] else None,
-                    saturation=np.random.uniform(
-                        *self.saturation_range) if flags[2] else None,
-                    hue=np.random.uniform(-self.hue_delta, self.hue_delta)
-                    if flags[3] else None))
-        return params
+        if self.share_across_frames:
+            return [self._draw()] * num_frames
+        return [self._draw() for _ in range(num_frames)]
 
     @staticmethod
     def _distort(img: np.ndarray, params: dict) -> np.ndarray:
@@ -90,10 +119,12 @@ class MultiFramePhotoMetricDistortion(BaseTransform):
             img = mmcv.hsv2bgr(hsv)
         if not params['contrast_first'] and params['contrast'] is not None:
             img *= params['contrast']
+        if params['channel_order'] is not None:
+            img = np.ascontiguousarray(img[..., params['channel_order']])
         return img
 
     def transform(self, results: dict) -> dict:
-        """Distort every frame of ``results['img']`` independently.
+        """Distort every frame of ``results['img']``.
 
         Args:
             results: pipeline results with ``img``, a list of ``(H, W, 3)``
@@ -123,4 +154,6 @@ class MultiFramePhotoMetricDistortion(BaseTransform):
                 f'brightness_delta={self.brightness_delta}, '
                 f'contrast_range={self.contrast_range}, '
                 f'saturation_range={self.saturation_range}, '
-                f'hue_delta={self.hue_delta})')
+                f'hue_delta={self.hue_delta}, '
+                f'channel_swap_prob={self.channel_swap_prob}, '
+                f'share_across_frames={self.share_across_frames})')
