@@ -333,6 +333,96 @@ def test_bad_config_and_info(tmp_path):
         build(tmp_path, [old])
 
 
+#: KITTI's classes (the info labels index them) and the config's three.
+KITTI = list(KittiDataset.METAINFO['classes'])
+THREE_CLASSES = dict(classes=['Pedestrian', 'Cyclist', 'Car'])
+SIMILAR = dict(Van='Car', Person_sitting='Pedestrian')
+
+
+def info_with_objects(names) -> dict:
+    """``make_info`` with one object per name (label -1 for DontCare, as
+    the converter writes), object ``i`` at depth ``10 + i``."""
+    info = make_info()
+    template = info['instances'][0]
+    info['instances'] = []
+    for i, name in enumerate(names):
+        label = KITTI.index(name) if name in KITTI else -1
+        info['instances'].append(
+            dict(
+                template,
+                bbox_label=label,
+                bbox_label_3d=label,
+                bbox_3d=[1.0, 1.6, 10.0 + i, 3.9, 1.5, 1.6, 0.1],
+                depth=10.0 + i,
+                truncated=0.0))
+    return info
+
+
+def test_similar_classes_train_as_their_class(tmp_path):
+    """Van trains as Car and Person_sitting as Pedestrian (3D and 2D
+    labels), only with the option; Truck and DontCare stay out; test mode
+    keeps KITTI's classes."""
+    names = ['Car', 'Van', 'Person_sitting', 'Truck', 'DontCare', 'Cyclist']
+    infos = [info_with_objects(names)]
+    similar = build(
+        tmp_path, infos, metainfo=THREE_CLASSES, similar_classes=SIMILAR)
+    ann = similar.get_data_info(0)['ann_info']
+    car, ped, cyc = 2, 0, 1
+    assert ann['gt_labels_3d'].tolist() == [car, car, ped, cyc]
+    assert ann['gt_bboxes_labels'].tolist() == [car, car, ped, cyc]
+    # the objects kept are the Car, Van, Person_sitting and Cyclist
+    np.testing.assert_allclose(ann['gt_bboxes_3d'].tensor[:, 2].numpy(),
+                               [10., 11., 12., 15.])
+    assert len(ann['truncated']) == 4
+    # the info keeps KITTI's labels; ann_info's instances are relabelled
+    info = similar.get_data_info(0)
+    assert [i['bbox_label_3d']
+            for i in info['instances']] == [2, 3, 5, 4, -1, 1]
+    assert [i['bbox_label']
+            for i in info['ann_info']['instances']] == [2, 2, 0, 4, -1, 1]
+    assert similar.similar_classes == SIMILAR
+
+    for dataset in (build(tmp_path, infos, metainfo=THREE_CLASSES),
+                    build(
+                        tmp_path,
+                        infos,
+                        metainfo=THREE_CLASSES,
+                        test_mode=True)):
+        info = dataset.get_data_info(0)
+        ann = info['eval_ann_info' if dataset.test_mode else 'ann_info']
+        assert ann['gt_labels_3d'].tolist() == [car, cyc]
+        np.testing.assert_allclose(ann['gt_bboxes_3d'].tensor[:, 2].numpy(),
+                                   [10., 15.])
+
+
+def test_ignored_objects_are_dropped_by_mmdet3d(tmp_path):
+    """The release's IgnoredObjectFilter has an equivalent in mmdet3d: every
+    instance whose label maps to -1 (DontCare, classes outside metainfo)
+    leaves ann_info, in training and test mode, with every field."""
+    infos = [info_with_objects(['DontCare', 'Tram', 'Pedestrian', 'Misc'])]
+    for test_mode in (False, True):
+        info = build(
+            tmp_path, infos, metainfo=THREE_CLASSES,
+            test_mode=test_mode).get_data_info(0)
+        ann = info['eval_ann_info' if test_mode else 'ann_info']
+        assert ann['gt_labels_3d'].tolist() == [0]
+        for key in ('gt_bboxes', 'gt_bboxes_labels', 'depths', 'centers_2d',
+                    'truncated'):
+            assert len(ann[key]) == 1, key
+        assert len(ann['gt_bboxes_3d']) == 1
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    (dict(similar_classes=SIMILAR, test_mode=True), 'training option'),
+    (dict(similar_classes=dict(Car='Van')), "'Car' is trained itself"),
+    (dict(similar_classes=dict(Van='Truck')), 'must be a trained class'),
+    (dict(similar_classes=dict(Bus='Car')), 'KITTI class'),
+])
+def test_bad_similar_classes(tmp_path, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        build(tmp_path, [make_info()], metainfo=THREE_CLASSES, **kwargs)
+
+
 PIPELINE = [
     dict(type='LoadPointsFromFile', coord_type='LIDAR', load_dim=4, use_dim=4),
     dict(

@@ -2,7 +2,7 @@
 """
 import logging
 import os.path as osp
-from typing import List, Optional, Sequence, Tuple, Union
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from mmdet3d.datasets import KittiDataset
@@ -84,6 +84,13 @@ class MultiFrameKittiDataset(KittiDataset):
     ``prev_frames`` and, with ``require_pose=True``, both its and the
     current frame's ``cam2global`` are present.
 
+    ``similar_classes`` (training only) relabels KITTI classes that are not
+    trained as a similar trained class, e.g. ``dict(Van='Car',
+    Person_sitting='Pedestrian')`` (the DfM release's ``use_similar_cls``):
+    a Van then trains as a Car (3D and 2D label) instead of being dropped
+    as an ignored class. Test mode keeps KITTI's classes, as KittiMetric
+    scores them.
+
     Args:
         data_root: dataset root.
         ann_file: info file.
@@ -92,6 +99,8 @@ class MultiFrameKittiDataset(KittiDataset):
             None: the farthest available.
         require_pose: whether a preceding frame needs both poses to be
             available.
+        similar_classes: KITTI class -> trained class (``metainfo``
+            ``classes``) it is relabelled as, in training; None: none.
         data_prefix: folders of ``pts``, ``img`` and ``prev_img``.
         modality: must use the camera.
         box_type_3d: ``'Camera'`` (DfM's frame) or ``'LiDAR'`` (boxes are
@@ -105,6 +114,7 @@ class MultiFrameKittiDataset(KittiDataset):
                  num_prev_frames: int = 1,
                  test_offset: OffsetArg = None,
                  require_pose: bool = True,
+                 similar_classes: Optional[Dict[str, str]] = None,
                  data_prefix: dict = dict(
                      pts='training/velodyne',
                      img='training/image_2',
@@ -135,6 +145,10 @@ class MultiFrameKittiDataset(KittiDataset):
         self.num_prev_frames = int(num_prev_frames)
         self.test_offset = test_offset
         self.require_pose = require_pose
+        self.similar_classes = dict(similar_classes or {})
+        self._similar_labels = self._similar_label_map(
+            self.similar_classes, kwargs.get('metainfo'),
+            kwargs.get('test_mode', False))
         super().__init__(
             data_root=data_root,
             ann_file=ann_file,
@@ -195,9 +209,56 @@ class MultiFrameKittiDataset(KittiDataset):
         check_rigid(pose, name, atol=1e-3)
         return pose
 
+    @classmethod
+    def _similar_label_map(cls, similar_classes: Dict[str, str],
+                           metainfo: Optional[dict],
+                           test_mode: bool) -> Dict[int, int]:
+        """``similar_classes`` as info labels (indices of KITTI's classes,
+        ``METAINFO``): source label -> target label.
+
+        Raises:
+            ValueError: in test mode, or a class is not a KITTI class, a
+                source is trained itself or a target is not trained.
+        """
+        if not similar_classes:
+            return {}
+        if test_mode:
+            raise ValueError(
+                'similar_classes is a training option: the test-mode '
+                "dataset keeps KITTI's classes (KittiMetric scores them); "
+                f'got {similar_classes} with test_mode=True')
+        kitti = list(cls.METAINFO['classes'])
+        trained = list((metainfo or {}).get('classes', kitti))
+        for source, target in similar_classes.items():
+            if source not in kitti or target not in kitti:
+                raise ValueError(
+                    f'similar_classes: {source!r} -> {target!r} must map a '
+                    f'KITTI class to a KITTI class, one of {kitti}')
+            if source in trained:
+                raise ValueError(
+                    f'similar_classes: {source!r} is trained itself '
+                    f'(metainfo classes {trained}); only a class outside '
+                    'them can be relabelled')
+            if target not in trained:
+                raise ValueError(
+                    f'similar_classes: {source!r} -> {target!r}: the target '
+                    f'must be a trained class, one of {trained}')
+        return {
+            kitti.index(source): kitti.index(target)
+            for source, target in similar_classes.items()
+        }
+
     def parse_ann_info(self, info: dict) -> dict:
-        """mmdet3d's annotations; a frame without objects also gets empty
-        2D boxes, labels, centres and depths, so 2D loading works."""
+        """mmdet3d's annotations, with ``similar_classes`` relabelled; a
+        frame without objects also gets empty 2D boxes, labels, centres and
+        depths, so 2D loading works."""
+        if self._similar_labels:
+            info = dict(
+                info,
+                instances=[
+                    self._relabelled(instance)
+                    for instance in info['instances']
+                ])
         ann_info = super().parse_ann_info(info)
         empty = dict(
             gt_bboxes=np.zeros((0, 4), np.float32),
@@ -207,6 +268,16 @@ class MultiFrameKittiDataset(KittiDataset):
         if len(ann_info['gt_labels_3d']) == 0:
             ann_info.update(empty)
         return ann_info
+
+    def _relabelled(self, instance: dict) -> dict:
+        """A copy of an info instance with its 3D and 2D labels mapped by
+        ``similar_classes``."""
+        instance = dict(instance)
+        for key in ('bbox_label_3d', 'bbox_label'):
+            if key in instance:
+                instance[key] = self._similar_labels.get(
+                    instance[key], instance[key])
+        return instance
 
     def available_offsets(self, info: dict) -> List[int]:
         """Offsets of the usable preceding frames of a (parsed) info."""
