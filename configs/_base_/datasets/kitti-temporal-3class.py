@@ -17,8 +17,21 @@ num_prev_frames = 1
 crop_height = 320
 # depth range the depth metric evaluates: the model's bins span [2, 59.6] m
 eval_depth_range = (2.0, 59.6)
+# the model's point_cloud_range (configs/_base_/models/dfm.py, which a
+# dataset base cannot read), BEV frame: the training filters keep the
+# objects and LiDAR points inside it
+detection_range = [2.0, -30.4, -3.0, 59.6, 30.4, 1.0]
 backend_args = None
 
+# The DfM release's training recipe: nearly fully truncated objects out
+# (truncation >= 0.98), Van trained as Car and Person_sitting as Pedestrian
+# (similar_classes below; the other classes and DontCare are dropped by
+# mmdet3d's KittiDataset), flip / resize / bottom crop, then mmdet's
+# photometric distortion drawn per frame with its channel swap (as the
+# release's VideoPipeline reruns it on each frame; share_across_frames=True
+# draws once per sample) before the zero padding, only the LiDAR points
+# inside the range for the depth map, and only the objects with a box
+# corner inside the range.
 train_pipeline = [
     dict(
         type='LoadPointsFromFile',
@@ -27,6 +40,7 @@ train_pipeline = [
         use_dim=4,
         backend_args=backend_args),
     dict(type='LoadMultiFrameImages', backend_args=backend_args),
+    dict(type='ObjectTruncationFilter', truncation_threshold=0.98),
     dict(
         type='LoadAnnotations3D',
         with_bbox=True,
@@ -37,8 +51,17 @@ train_pipeline = [
     dict(type='MultiFrameRandomFlip', prob=0.5),
     dict(type='MultiFrameRandomResize', scale_range=(0.95, 1.05)),
     dict(type='MultiFrameBottomCrop', crop_height=crop_height),
+    dict(
+        type='MultiFramePhotoMetricDistortion',
+        channel_swap_prob=0.5,
+        share_across_frames=False),
     dict(type='MultiFramePad', size_divisor=32),
+    dict(type='PointsBEVRangeFilter', point_cloud_range=detection_range),
     dict(type='PointsToDepthMap'),
+    dict(
+        type='ObjectCornerRangeFilter',
+        point_cloud_range=detection_range,
+        min_corners=1),
     dict(
         type='PackDfMInputs',
         keys=[
@@ -96,6 +119,7 @@ train_dataloader = dict(
         dataset_common,
         ann_file='kitti_infos_train.pkl',
         pipeline=train_pipeline,
+        similar_classes=dict(Van='Car', Person_sitting='Pedestrian'),
         test_mode=False))
 val_dataloader = dict(
     batch_size=1,

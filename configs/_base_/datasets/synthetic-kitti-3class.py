@@ -18,7 +18,16 @@ def _with_crop(pipeline):
     ]
 
 
-train_pipeline = _with_crop(_base_.train_pipeline)
+# KITTI's training filters and similar classes apply unchanged, but not its
+# photometric distortion: the renderer has one fixed lighting and camera
+# response in train and val (nothing to become robust to), its classes
+# differ partly by colour (the cyclist's yellow head) that hue shifts and
+# channel swaps scramble, and per-frame draws weaken the matching that the
+# study's stereo / mono ablation measures in its short schedule.
+train_pipeline = [
+    t for t in _with_crop(_base_.train_pipeline)
+    if t['type'] != 'MultiFramePhotoMetricDistortion'
+]
 test_pipeline = _with_crop(_base_.test_pipeline)
 
 train_dataloader = dict(
