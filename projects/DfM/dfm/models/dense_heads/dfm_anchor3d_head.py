@@ -22,12 +22,39 @@ from mmdet3d.structures import CameraInstance3DBoxes, LiDARInstance3DBoxes
 from mmdet3d.structures.det3d_data_sample import SampleList
 from mmdet3d.utils.typing_utils import InstanceList, OptInstanceList
 from mmdet.models.utils import images_to_levels, multi_apply
+from mmengine import dist
 from mmengine.runner import amp
 from mmengine.structures import InstanceData
 from torch import Tensor, nn
 
 from ...geometry.box_frames import bev_boxes_to_cam, cam_boxes_to_bev
 from ...structures import camera_gt_instances
+
+
+def loss_normalizers(num_samples: int, cls_offset: float, reg_min: float,
+                     device: torch.device) -> Tuple[Tensor, Tensor]:
+    """Divisors of the summed anchor losses.
+
+    ``n``, the batch's count of target anchors (``num_samples``), is averaged
+    over the ranks of a distributed run (``mmengine.dist.all_reduce``, a
+    no-op in a single process), so every rank divides by the same number.
+
+    Args:
+        num_samples (int): This rank's count: ``sum_i max(P_i, 1)`` over its
+            samples, ``P_i`` their positive anchors (with sampling, positives
+            plus negatives), as mmdet3d's ``anchor_target_3d`` counts.
+        cls_offset (float): Added to ``n`` for the classification loss.
+        reg_min (float): Lower bound of ``n`` for the box, direction and IoU
+            losses.
+        device (torch.device): Device of the count tensor (the losses').
+
+    Returns:
+        tuple[Tensor]: Scalars ``n + cls_offset`` and ``max(n, reg_min)``
+        (float32).
+    """
+    count = torch.tensor(float(num_samples), device=device)
+    dist.all_reduce(count, op='mean')
+    return count + cls_offset, count.clamp(min=reg_min)
 
 
 @MODELS.register_module()
@@ -46,6 +73,14 @@ class DfMAnchor3DHead(Anchor3DHead):
     ``(x, y, z_centre, x_size, y_size, z_size, yaw)`` boxes, e.g.
     ``DfMRotatedIoU3DLoss``), averaged like the box loss.
 
+    Normalizers (:func:`loss_normalizers`): with ``n`` the batch's positive
+    anchors (at least 1 per sample, averaged over the ranks of a distributed
+    run), the summed classification loss is divided by
+    ``n + cls_normalizer_offset`` and the box, direction and IoU losses by
+    ``max(n, reg_normalizer_min)``. The defaults divide all four by ``n``
+    (mmdet3d's ``Anchor3DHead``); the authors' release uses 10 for both,
+    which keeps batches with few positives from getting large losses.
+
     Boxes are ``LiDARInstance3DBoxes`` in the BEV frame for training targets
     and for predictions, whatever ``box_type_3d`` the metainfo names (the
     dataset's camera boxes are converted by the detector).
@@ -59,6 +94,11 @@ class DfMAnchor3DHead(Anchor3DHead):
             Defaults to GroupNorm with 32 groups.
         loss_iou (dict, optional): Config of the IoU loss on decoded boxes;
             None: no IoU loss. Defaults to None.
+        cls_normalizer_offset (float): Added to the positive count of the
+            classification loss's divisor, >= 0. Defaults to 0.
+        reg_normalizer_min (float): Lower bound of the box, direction and
+            IoU losses' divisor, > 0. Defaults to 1 (no effect: the count
+            is at least 1).
         **kwargs: Arguments of ``Anchor3DHead`` (``num_classes``,
             ``in_channels``, ``feat_channels``, ``anchor_generator``,
             ``bbox_coder``, ``loss_cls``, ``loss_bbox``, ``loss_dir``,
@@ -71,7 +111,17 @@ class DfMAnchor3DHead(Anchor3DHead):
                  norm_cfg: Optional[dict] = dict(
                      type='GN', num_groups=32, requires_grad=True),
                  loss_iou: Optional[dict] = None,
+                 cls_normalizer_offset: float = 0.0,
+                 reg_normalizer_min: float = 1.0,
                  **kwargs) -> None:
+        if cls_normalizer_offset < 0:
+            raise ValueError('cls_normalizer_offset must be >= 0, got '
+                             f'{cls_normalizer_offset}')
+        if reg_normalizer_min <= 0:
+            raise ValueError('reg_normalizer_min must be > 0, got '
+                             f'{reg_normalizer_min}')
+        self.cls_normalizer_offset = cls_normalizer_offset
+        self.reg_normalizer_min = reg_normalizer_min
         if stacked_convs < 0:
             raise ValueError(f'stacked_convs must be >= 0, got '
                              f'{stacked_convs}')
@@ -177,41 +227,67 @@ class DfMAnchor3DHead(Anchor3DHead):
                              labels: Tensor, label_weights: Tensor,
                              bbox_targets: Tensor, bbox_weights: Tensor,
                              dir_targets: Tensor, dir_weights: Tensor,
-                             num_total_samples: int) -> Tuple[Tensor, ...]:
-        """Losses of one level: mmdet3d's three, and the IoU loss.
+                             cls_normalizer: Tensor,
+                             reg_normalizer: Tensor) -> Tuple[Tensor, ...]:
+        """Losses of one level: classification over all anchors, box
+        deltas, direction and IoU over the positive ones.
 
         Args:
+            cls_score (Tensor): Class logits (B, A * num_classes, ny, nx).
+            bbox_pred (Tensor): Box deltas (B, A * 7, ny, nx).
+            dir_cls_pred (Tensor): Direction logits (B, A * 2, ny, nx).
             anchors (Tensor): Anchors of the level for every sample, in the
                 order of the flattened predictions, (B * A_level, 7).
-            Others: as ``Anchor3DHead._loss_by_feat_single``.
+            labels, label_weights (Tensor): Per anchor (B, A_level); label
+                ``num_classes`` is background.
+            bbox_targets, bbox_weights (Tensor): Per anchor (B, A_level, 7).
+            dir_targets, dir_weights (Tensor): Per anchor (B, A_level).
+            cls_normalizer, reg_normalizer (Tensor): Divisors of the summed
+                losses (:func:`loss_normalizers`).
 
         Returns:
             tuple[Tensor]: class, box, direction and IoU losses (the IoU
-            loss is None without ``loss_iou``).
+            loss is None without ``loss_iou``; the positive losses are a
+            zero that keeps the graph when there is no positive).
         """
-        loss_cls, loss_bbox, loss_dir = super()._loss_by_feat_single(
-            cls_score, bbox_pred, dir_cls_pred, labels, label_weights,
-            bbox_targets, bbox_weights, dir_targets, dir_weights,
-            num_total_samples)
-        if self.loss_iou is None:
-            return loss_cls, loss_bbox, loss_dir, None
+        code = self.box_code_size
         labels = labels.reshape(-1)
+        loss_cls = self.loss_cls(
+            cls_score.permute(0, 2, 3, 1).reshape(-1, self.num_classes),
+            labels,
+            label_weights.reshape(-1),
+            avg_factor=cls_normalizer)
         pos = ((labels >= 0) &
                (labels < self.num_classes)).nonzero(as_tuple=False).reshape(-1)
-        bbox_pred = bbox_pred.permute(0, 2, 3,
-                                      1).reshape(-1, self.box_code_size)
+        bbox_pred = bbox_pred.permute(0, 2, 3, 1).reshape(-1, code)[pos]
+        dir_cls_pred = dir_cls_pred.permute(0, 2, 3, 1).reshape(-1, 2)[pos]
         if pos.numel() == 0:
-            return loss_cls, loss_bbox, loss_dir, bbox_pred[pos].sum()
+            zero = bbox_pred.sum()
+            return (loss_cls, zero, dir_cls_pred.sum(),
+                    zero if self.loss_iou is not None else None)
+        bbox_targets = bbox_targets.reshape(-1, code)[pos]
+        box_weights = bbox_weights.reshape(-1, code)[pos]
+        code_weight = self.train_cfg.get('code_weight', None)
+        if code_weight:
+            box_weights = box_weights * box_weights.new_tensor(code_weight)
+        pred, target = bbox_pred, bbox_targets
+        if self.diff_rad_by_sin:
+            pred, target = self.add_sin_difference(pred, target)
+        loss_bbox = self.loss_bbox(
+            pred, target, box_weights, avg_factor=reg_normalizer)
+        loss_dir = self.loss_dir(
+            dir_cls_pred,
+            dir_targets.reshape(-1)[pos],
+            dir_weights.reshape(-1)[pos],
+            avg_factor=reg_normalizer)
+        if self.loss_iou is None:
+            return loss_cls, loss_bbox, loss_dir, None
         pos_anchors = anchors[pos]
-        pred_boxes = self._iou_boxes(pos_anchors, bbox_pred[pos])
-        target_boxes = self._iou_boxes(
-            pos_anchors,
-            bbox_targets.reshape(-1, self.box_code_size)[pos])
         loss_iou = self.loss_iou(
-            pred_boxes,
-            target_boxes,
-            bbox_weights.reshape(-1, self.box_code_size)[pos, 0],
-            avg_factor=num_total_samples)
+            self._iou_boxes(pos_anchors, bbox_pred),
+            self._iou_boxes(pos_anchors, bbox_targets),
+            bbox_weights.reshape(-1, code)[pos, 0],
+            avg_factor=reg_normalizer)
         return loss_cls, loss_bbox, loss_dir, loss_iou
 
     def loss_by_feat(
@@ -273,6 +349,9 @@ class DfMAnchor3DHead(Anchor3DHead):
          num_total_neg) = cls_reg_targets
         num_total_samples = (
             num_total_pos + num_total_neg if self.sampling else num_total_pos)
+        cls_normalizer, reg_normalizer = loss_normalizers(
+            num_total_samples, self.cls_normalizer_offset,
+            self.reg_normalizer_min, device)
         anchors_per_level = images_to_levels(
             [torch.cat(level_anchors)] * num_imgs,
             [anchors.shape[0] for anchors in level_anchors])
@@ -291,7 +370,8 @@ class DfMAnchor3DHead(Anchor3DHead):
                 bbox_weights_list,
                 dir_targets_list,
                 dir_weights_list,
-                num_total_samples=num_total_samples)
+                cls_normalizer=cls_normalizer,
+                reg_normalizer=reg_normalizer)
         losses = dict(
             loss_cls=losses_cls, loss_bbox=losses_bbox, loss_dir=losses_dir)
         if self.loss_iou is not None:
