@@ -364,6 +364,8 @@ def _build_model(config: str, device: torch.device, with_cp: bool = False):
     init_default_scope('mmdet3d')
     cfg = Config.fromfile(config)
     cfg.model.with_cp = with_cp
+    # random weights are enough to benchmark: no ImageNet download
+    cfg.model.backbone.init_cfg = None
     torch.manual_seed(0)
     model = MODELS.build(cfg.model)
     # mmengine's initialization (its log goes to the worker's stdout): the
