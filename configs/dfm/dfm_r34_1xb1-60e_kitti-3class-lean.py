@@ -12,3 +12,9 @@ model = dict(
     # 10 height cells of 0.4 m
     voxel_to_bev=dict(num_height=10),
     aux_2d_head=None)
+# the paper's warm-up lasts one epoch (464 iterations of 8 samples): 3712
+# iterations at batch 1 (CosineWarmupLR reaches 1 at end - 1)
+param_scheduler = [
+    _base_.param_scheduler[0],
+    dict(_base_.param_scheduler[1], end=3713)
+]

@@ -40,10 +40,11 @@ model = dict(
         stage_channels=(64, 128, 128, 128),
         strides=(1, 2, 1, 1),
         dilations=(1, 1, 2, 4),
-        norm_cfg=backbone_norm_cfg,
-        # add dict(type='Pretrained', checkpoint=LOCAL_PATH) for ImageNet
-        # weights (local files only; nothing is downloaded)
-        init_cfg=None),
+        # the paper's blocks output the residual sum (no ReLU after it)
+        block_with_final_relu=False,
+        # no init_cfg: from scratch; the KITTI configs add torchvision's
+        # ImageNet ResNet-34 (init_cfg=dict(type='Pretrained', ...))
+        norm_cfg=backbone_norm_cfg),
     neck=dict(
         type='DfMFeatureNeck',
         in_channels=(3, 64, 128, 128, 128),
@@ -58,7 +59,10 @@ model = dict(
             start_level=0,
             add_extra_convs='on_output'),
         norm_cfg=norm_cfg),
-    cost_volume=dict(type='TemporalCostVolume'),
+    # the paper's matching: the preceding frames' features are read from
+    # the full-resolution geometric map at the reprojected sub-pixel
+    # position; the volume itself is at stride 4
+    cost_volume=dict(type='TemporalCostVolume', source_stride=1),
     aggregation=dict(
         type='DfMDualPathAggregation',
         mono_path=dict(
@@ -74,11 +78,17 @@ model = dict(
             out_channels=32,
             const_channels=32,
             norm_cfg=norm_cfg_3d)),
+    # the paper's fusion: per-path depth-logit volumes (1 channel per depth),
+    # phi a 1x1 conv from their 2 D channels to D weights; the fused logits
+    # are the depth head's (its channels are derived by the detector)
     fusion=dict(
-        type='MonoStereoFusion', fusion_type='point_wise', mode='fused'),
+        type='MonoStereoFusion',
+        fusion_type='point_wise',
+        mode='fused',
+        volumes='logits',
+        norm_cfg=norm_cfg_3d),
     depth_head=dict(
         type='DfMDepthHead',
-        in_channels=32,
         out_stride=1,
         loss_depth=dict(
             type='DfMDepthLoss',
@@ -86,6 +96,9 @@ model = dict(
             fg_weight=5.0,
             bg_weight=1.0,
             loss_weight=1.0)),
+    # the semantic features are lifted with the fine (288-bin, full
+    # resolution) distribution, detached, as the authors' code
+    semantic_depth='fine_detached',
     voxel_lifting=dict(
         type='StereoVolumeToVoxel',
         point_cloud_range=point_cloud_range,
@@ -127,7 +140,12 @@ model = dict(
             type='mmdet.SmoothL1Loss', beta=1.0 / 9.0, loss_weight=0.5),
         loss_dir=dict(
             type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=0.2),
-        loss_iou=dict(type='DfMRotatedIoU3DLoss', loss_weight=1.0)),
+        loss_iou=dict(type='DfMRotatedIoU3DLoss', loss_weight=1.0),
+        # the authors' loss normalizers (normalizer_clamp_value=10): the
+        # classification loss / (num_pos + 10), the box, direction and IoU
+        # losses / max(num_pos, 10), num_pos averaged over the GPUs
+        cls_normalizer_offset=10.0,
+        reg_normalizer_min=10.0),
     aux_2d_head=dict(
         type='DfMATSSHead',
         num_classes=3,
@@ -196,8 +214,9 @@ model = dict(
         nms_thr=0.25,
         score_thr=0.1,
         min_bbox_size=0,
-        nms_pre=1000,
-        max_num=50))
+        # the authors' values: up to 4096 boxes into the rotated NMS, 500 out
+        nms_pre=4096,
+        max_num=500))
 
 # The ego-motion head of the pose-free and refine variants (paper §4.4; not
 # part of the base model): monodepth2's pose decoder on the last backbone

@@ -31,14 +31,17 @@ model = dict(
             out_channels=8,
             const_channels=8,
             norm_cfg=norm_cfg)),
-    depth_head=dict(in_channels=8),
+    fusion=dict(norm_cfg=norm_cfg),
     voxel_lifting=dict(voxel_size=voxel_size),
     # 10 height cells
     voxel_to_bev=dict(mid_channels=8, num_height=10, norm_cfg=norm_cfg),
     bev_backbone=dict(channels=16, norm_cfg=norm_cfg),
     bbox_head=dict(feat_channels=16, norm_cfg=norm_cfg),
     aux_2d_head=dict(
-        in_channels=16, feat_channels=16, stacked_convs=1, norm_cfg=norm_cfg))
+        in_channels=16, feat_channels=16, stacked_convs=1, norm_cfg=norm_cfg),
+    # CPU-sized NMS (the paper's 4096 in / 500 out): mmcv's CPU rotated NMS
+    # is quadratic in the boxes per class
+    test_cfg=dict(nms_pre=1000, max_num=50))
 # the tiny backbone's last stage has 32 channels
 pose_head = dict(
     _base_.pose_head, in_channels=32, squeeze_channels=64, mid_channels=64)
