@@ -1,5 +1,6 @@
 import pytest
 import torch
+import torch.nn.functional as F
 from mmdet3d.registry import MODELS
 
 from dfm.models.depth.aggregation import (AggregationPath3D,
@@ -183,3 +184,171 @@ def test_bad_inputs_raise():
                 in_channels=2 * C, num_bins=D + 1, mid_channels=8))
     with pytest.raises(ValueError, match='at least one'):
         DfMDualPathAggregation()
+
+
+# The DfM release's path layout (``res_block='single_conv'``,
+# ``out_conv=False``), checked against by-hand computations written from
+# their definition with functional torch ops and the modules' own weights.
+
+AUTHORS_GN = dict(type='GN', num_groups=32)
+
+
+def _group_norm(x, groups, weight, bias, eps=1e-5):
+    """GroupNorm of (B, C, ...) by hand: per sample and group of C / groups
+    channels, (x - mean) / sqrt(biased var + eps), then per-channel affine."""
+    shape = x.shape
+    g = x.reshape(shape[0], groups, -1)
+    mean = g.mean(-1, keepdim=True)
+    var = ((g - mean)**2).mean(-1, keepdim=True)
+    g = (g - mean) / torch.sqrt(var + eps)
+    affine = (-1, ) + (1, ) * (len(shape) - 2)
+    return g.reshape(shape) * weight.view(affine) + bias.view(affine)
+
+
+def _gn_of(module, x):
+    return _group_norm(x, module.num_groups, module.weight, module.bias,
+                       module.eps)
+
+
+def _randomize_norms(model):
+    gen = torch.Generator().manual_seed(7)
+    with torch.no_grad():
+        for m in model.modules():
+            if isinstance(m, torch.nn.GroupNorm):
+                m.weight.copy_(
+                    torch.rand(
+                        m.weight.shape, generator=gen, dtype=m.weight.dtype) +
+                    0.5)
+                m.bias.copy_(
+                    torch.rand(
+                        m.bias.shape, generator=gen, dtype=m.bias.dtype) - 0.5)
+
+
+def _authors_hourglass(hg, x):
+    """Their PSMNet hourglass called with (x, None, None), by hand: conv1
+    (s2) + GN + ReLU; conv2 + GN, ReLU; conv3 (s2) + GN + ReLU; conv4 + GN +
+    ReLU; relu(GN(deconv5(out, output_padding=1)) + pre); GN(deconv6(post,
+    output_padding=1)), no activation. Returns the residual."""
+
+    def conv_gn_relu(m, inp, stride):
+        out = F.conv3d(inp, m.conv.weight, None, stride=stride, padding=1)
+        return torch.relu(_gn_of(m.gn, out))
+
+    def deconv_gn(m, inp):
+        out = F.conv_transpose3d(
+            inp, m.deconv.weight, None, stride=2, padding=1, output_padding=1)
+        return _gn_of(m.norm, out)
+
+    out = conv_gn_relu(hg.down1, x, 2)
+    pre = conv_gn_relu(hg.conv1, out, 1)
+    out = conv_gn_relu(hg.conv2, conv_gn_relu(hg.down2, pre, 2), 1)
+    post = torch.relu(deconv_gn(hg.up1, out) + pre)
+    return deconv_gn(hg.up2, post)
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize('path_name', ['stereo', 'mono'])
+def test_authors_layout_matches_by_hand(path_name):
+    """``x + GN(conv(x))`` residual stage (no activation anywhere), the
+    hourglass residual sum as the output, and the hourglass itself equal
+    the release's definition (float64, sizes divisible by 4 as theirs
+    need, 32-channel GN with 32 groups as in their configuration).
+
+    Catches an activation in / after the single-conv stage, a leftover
+    output conv, a different hourglass skip or ReLU placement and a deconv
+    output offset (each changes the values by O(1))."""
+    gen = torch.Generator().manual_seed(11)
+    cin, mid, num_bins, h, w = 4, 32, 8, 4, 12
+    cur = torch.randn(1, cin, h, w, generator=gen, dtype=torch.float64)
+    warped = torch.randn(
+        1, cin, num_bins, h, w, generator=gen, dtype=torch.float64)
+    cur_volume = cur[:, :, None].expand(-1, -1, num_bins, -1, -1)
+    if path_name == 'stereo':
+        inputs, volume = (cur, warped), torch.cat([cur_volume, warped], 1)
+    else:
+        inputs, volume = cur, cur_volume
+    path = AggregationPath3D(
+        volume.shape[1],
+        num_bins,
+        mid_channels=mid,
+        out_channels=mid,
+        const_channels=cin,
+        res_block='single_conv',
+        out_conv=False,
+        norm_cfg=AUTHORS_GN).double().eval()
+    _randomize_norms(path)
+    with torch.no_grad():
+        out = path(inputs)
+        stem = torch.relu(
+            _gn_of(path.stem.norm,
+                   F.conv3d(volume, path.stem.conv.weight, None, padding=1)))
+        res = path.res_block.conv
+        cost0 = stem + _gn_of(res.gn,
+                              F.conv3d(stem, res.conv.weight, None, padding=1))
+        expected = cost0 + _authors_hourglass(path.hourglass, cost0)
+    assert out.shape == (1, mid, num_bins, h, w)
+    assert (cost0 < 0).any()  # no ReLU after the residual stage
+    torch.testing.assert_close(out, expected, atol=1e-10, rtol=0)
+
+
+def test_authors_layout_state_dict_keys():
+    path = AggregationPath3D(
+        2 * C,
+        D,
+        mid_channels=8,
+        out_channels=8,
+        const_channels=C,
+        res_block='single_conv',
+        out_conv=False,
+        norm_cfg=dict(type='GN', num_groups=4))
+    keys = set(path.state_dict())
+    assert {k
+            for k in keys if k.startswith('res_block.')} == {
+                'res_block.conv.conv.weight', 'res_block.conv.gn.weight',
+                'res_block.conv.gn.bias'
+            }
+    assert not any(k.startswith('out_conv') for k in keys)
+    assert path.out_conv is None
+    hourglass = {
+        f'hourglass.{name}.{leaf}'
+        for name in ('down1', 'conv1', 'down2', 'conv2')
+        for leaf in ('conv.weight', 'gn.weight', 'gn.bias')
+    } | {
+        f'hourglass.{name}.{leaf}'
+        for name in ('up1', 'up2')
+        for leaf in ('deconv.weight', 'norm.weight', 'norm.bias')
+    }
+    assert {k for k in keys if k.startswith('hourglass.')} == hourglass
+    # defaults unchanged: the two-conv block and the output conv
+    default = set(AggregationPath3D(2 * C, D, mid_channels=8).state_dict())
+    assert {
+        'res_block.conv1.conv.weight', 'res_block.conv2.conv.weight',
+        'out_conv.weight', 'out_conv.bias'
+    } <= default
+    assert 'res_block.conv.conv.weight' not in default
+
+
+def test_dual_path_without_out_conv_derives_channels():
+    cur, warped, _ = _volumes()
+    layout = dict(
+        mid_channels=8,
+        out_channels=8,
+        res_block='single_conv',
+        out_conv=False,
+        norm_cfg=dict(type='GN', num_groups=4))
+    model = MODELS.build(
+        dict(
+            type='DfMDualPathAggregation',
+            mono_path=dict(
+                in_channels=C, num_bins=D, const_channels=C, **layout),
+            stereo_path=dict(
+                in_channels=2 * C, num_bins=D, const_channels=C,
+                **layout))).eval()
+    assert model.out_channels == 8
+    with torch.no_grad():
+        p_mono, p_stereo = model(cur, (cur, warped))
+    assert p_mono.shape == p_stereo.shape == (2, 8, D, H, W)
+    with pytest.raises(ValueError, match='must equal mid_channels'):
+        AggregationPath3D(C, D, mid_channels=8, out_conv=False)
+    with pytest.raises(ValueError, match='res_block must be one of'):
+        AggregationPath3D(C, D, mid_channels=8, res_block='single')

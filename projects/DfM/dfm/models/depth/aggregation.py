@@ -5,6 +5,12 @@ and a PSMNet/DSGN-style 3D hourglass, giving the cost volumes ``P_mono`` and
 
 Volumes are ``(B, C, D, h, w)``: ``D`` candidate depths (the coarse bins of
 ``dfm.geometry.depth_bin_centers``) at feature resolution ``(h, w)``.
+
+The authors' release builds each path as ``res_block='single_conv'`` (one
+conv + norm in the residual stage, no activation) and ``out_conv=False`` (the
+hourglass residual sum is the path's output); their hourglass is
+:class:`Hourglass3D` (the same layers in the same order, GroupNorm with 32
+groups in their configuration).
 """
 from typing import Optional, Sequence, Tuple, Union
 
@@ -21,6 +27,7 @@ VolumeInput = Union[Tensor, Tuple[Tensor, Tensor]]
 
 DEFAULT_NORM_CFG = dict(type='GN', num_groups=8)
 DEFAULT_ACT_CFG = dict(type='ReLU', inplace=True)
+RES_BLOCKS = ('double_conv', 'single_conv')
 
 
 class PlaneSweepStem(BaseModule):
@@ -199,6 +206,35 @@ class ResBlock3D(BaseModule):
         return self.act(x + self.conv2(self.conv1(x)))
 
 
+class SingleConvResBlock3D(BaseModule):
+    """Residual stage of one 3x3x3 convolution + norm, without activation:
+    ``x + norm(conv(x))`` (the DfM release's ``dres1``).
+
+    Args:
+        channels: input and output channels.
+        norm_cfg: normalization config (mmcv); the conv has a bias only
+            without a norm.
+    """
+
+    def __init__(self,
+                 channels: int,
+                 norm_cfg: Optional[dict] = DEFAULT_NORM_CFG,
+                 init_cfg: Optional[dict] = None) -> None:
+        super().__init__(init_cfg=init_cfg)
+        self.conv = ConvModule(
+            channels,
+            channels,
+            3,
+            padding=1,
+            conv_cfg=dict(type='Conv3d'),
+            norm_cfg=norm_cfg,
+            act_cfg=None)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``(B, C, D, h, w)`` -> ``(B, C, D, h, w)``."""
+        return x + self.conv(x)
+
+
 class _Deconv3d(BaseModule):
     """Stride-2 3x3x3 transposed convolution + norm whose output size is
     given explicitly (so odd sizes round-trip)."""
@@ -226,8 +262,11 @@ class Hourglass3D(BaseModule):
     stride-2 transposed convolutions up with skip connections.
 
     ``x (C) -> conv s2 (2C) -> conv (2C) = skip -> conv s2 (2C) -> conv (2C)
-    -> deconv (2C) + skip -> deconv (C)``. Any input size works (odd sizes
-    included); the output has the input's shape.
+    -> act(deconv (2C) + skip) -> deconv (C)``: every conv with norm and
+    activation, the deconvs with norm only. Any input size works (odd sizes
+    included); the output has the input's shape. On sizes divisible by 4 the
+    deconvs are the ``output_padding=1`` transposed convolutions of PSMNet
+    and of the DfM release.
 
     Args:
         channels: input and output channels ``C``.
@@ -276,7 +315,7 @@ class Hourglass3D(BaseModule):
 class AggregationPath3D(BaseModule):
     """One path of the 2.5D backbone: stem -> 3D residual block -> 3D
     hourglass (with a residual connection around it, as in PSMNet) -> a
-    3x3x3 output convolution.
+    3x3x3 output convolution (optional).
 
     Args:
         in_channels: channels of the input volume (mono: ``C``, stereo
@@ -284,11 +323,19 @@ class AggregationPath3D(BaseModule):
         num_bins: depth candidates ``D`` of the volume.
         mid_channels: width of the residual block and hourglass.
         out_channels: channels of the output volume ``P`` (1: a cost/logit
-            volume; more: a feature volume).
+            volume; more: a feature volume). Must be ``mid_channels``
+            without ``out_conv``.
         const_channels: leading input channels that may be passed as a 2D map
             constant along ``D`` (see :class:`PlaneSweepStem`).
         depth_embedding: learned per-depth bias in the stem (see
             :class:`PlaneSweepStem`); use it on the monocular path.
+        res_block: the residual stage, ``'double_conv'``
+            (:class:`ResBlock3D`, ``act(x + conv2(conv1(x)))``) or
+            ``'single_conv'`` (:class:`SingleConvResBlock3D`,
+            ``x + norm(conv(x))``, the DfM release's layout).
+        out_conv: end with the 3x3x3 output convolution (with bias). False:
+            the path's output is ``x + hourglass(x)`` itself (the DfM
+            release's layout).
         norm_cfg: normalization config (mmcv); GroupNorm by default (batch
             invariant, works on CPU and in distributed runs).
         act_cfg: activation config (mmcv).
@@ -305,11 +352,21 @@ class AggregationPath3D(BaseModule):
                  out_channels: int = 1,
                  const_channels: int = 0,
                  depth_embedding: bool = False,
+                 res_block: str = 'double_conv',
+                 out_conv: bool = True,
                  norm_cfg: Optional[dict] = DEFAULT_NORM_CFG,
                  act_cfg: Optional[dict] = DEFAULT_ACT_CFG,
                  with_cp: bool = False,
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
+        if res_block not in RES_BLOCKS:
+            raise ValueError(f'res_block must be one of {RES_BLOCKS}, got '
+                             f'{res_block!r}')
+        if not out_conv and out_channels != mid_channels:
+            raise ValueError(
+                'out_conv=False: the output is the hourglass residual sum, '
+                f'so out_channels ({out_channels}) must equal mid_channels '
+                f'({mid_channels})')
         self.num_bins = num_bins
         self.out_channels = out_channels
         self.with_cp = with_cp
@@ -321,9 +378,13 @@ class AggregationPath3D(BaseModule):
             depth_embedding=depth_embedding,
             norm_cfg=norm_cfg,
             act_cfg=act_cfg)
-        self.res_block = ResBlock3D(mid_channels, norm_cfg, act_cfg)
+        if res_block == 'double_conv':
+            self.res_block = ResBlock3D(mid_channels, norm_cfg, act_cfg)
+        else:
+            self.res_block = SingleConvResBlock3D(mid_channels, norm_cfg)
         self.hourglass = Hourglass3D(mid_channels, norm_cfg, act_cfg)
-        self.out_conv = nn.Conv3d(mid_channels, out_channels, 3, padding=1)
+        self.out_conv = nn.Conv3d(
+            mid_channels, out_channels, 3, padding=1) if out_conv else None
 
     def forward(self, inputs: VolumeInput) -> Tensor:
         """Args:
@@ -348,7 +409,8 @@ class AggregationPath3D(BaseModule):
         return self.res_block(self.stem(inputs))
 
     def _refine(self, x: Tensor) -> Tensor:
-        return self.out_conv(x + self.hourglass(x))
+        x = x + self.hourglass(x)
+        return self.out_conv(x) if self.out_conv is not None else x
 
 
 @MODELS.register_module()
