@@ -434,3 +434,244 @@ def test_atss_head_on_semantic_pyramid():
     assert backbone.conv1.weight.grad.abs().sum() > 0
     assert neck.sem_head[0].conv.weight.grad.abs().sum() > 0
     assert neck.geo_head[0].conv.weight.grad is None  # not on this path
+
+
+# The DfM release's neck (LIGA-Stereo's SPPUNetNeck): options
+# ``spp_mode='floor_align_corners'``, ``upsample_mode='half_pixel'``,
+# ``up_norm_cfg``; checked against by-hand computations from their
+# definition (functional torch ops, the module's own weights).
+
+
+def _lerp(x: torch.Tensor, dim: int, src: torch.Tensor) -> torch.Tensor:
+    """Linear interpolation of ``x`` along ``dim`` at source positions
+    ``src`` (1D, within [0, n - 1])."""
+    low = src.floor().long().clamp(max=x.shape[dim] - 1)
+    high = (low + 1).clamp(max=x.shape[dim] - 1)
+    shape = [1] * x.dim()
+    shape[dim] = -1
+    frac = (src - low).view(shape).to(x.dtype)
+    return x.index_select(dim, low) * (1 - frac) + x.index_select(dim,
+                                                                  high) * frac
+
+
+def _bilinear_corners(x: torch.Tensor, size) -> torch.Tensor:
+    """``align_corners=True``: output i samples ``i (n - 1) / (N - 1)``."""
+    for dim, n_out in zip((2, 3), size):
+        n_in = x.shape[dim]
+        i = torch.arange(n_out, dtype=torch.float64)
+        src = i * (n_in - 1) / (n_out - 1) if n_out > 1 else i * 0
+        x = _lerp(x, dim, src)
+    return x
+
+
+def _bilinear_half_pixel_2x(x: torch.Tensor) -> torch.Tensor:
+    """x2, half-pixel centres: output i samples ``(i + 0.5) / 2 - 0.5``,
+    clamped at 0 (and at the last pixel by ``_lerp``)."""
+    for dim in (2, 3):
+        i = torch.arange(2 * x.shape[dim], dtype=torch.float64)
+        x = _lerp(x, dim, ((i + 0.5) / 2 - 0.5).clamp(min=0))
+    return x
+
+
+def _floor_pool(x: torch.Tensor, cell) -> torch.Tensor:
+    """Mean over whole cells only (pixels past the last whole cell are
+    dropped), by loops."""
+    rows, cols = x.shape[2] // cell[0], x.shape[3] // cell[1]
+    out = x.new_zeros(x.shape[0], x.shape[1], rows, cols)
+    for r in range(rows):
+        for c in range(cols):
+            out[:, :, r, c] = x[:, :, r * cell[0]:(r + 1) * cell[0],
+                                c * cell[1]:(c + 1) * cell[1]].mean((-2, -1))
+    return out
+
+
+def _group_norm(x: torch.Tensor, gn: nn.GroupNorm) -> torch.Tensor:
+    g = x.reshape(x.shape[0], gn.num_groups, -1)
+    mean = g.mean(-1, keepdim=True)
+    var = ((g - mean)**2).mean(-1, keepdim=True)
+    g = ((g - mean) / torch.sqrt(var + gn.eps)).reshape(x.shape)
+    return g * gn.weight.view(-1, 1, 1) + gn.bias.view(-1, 1, 1)
+
+
+def _batch_norm_eval(x: torch.Tensor, bn: nn.BatchNorm2d) -> torch.Tensor:
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    return (x - bn.running_mean.view(-1, 1, 1)) * scale.view(
+        -1, 1, 1) + bn.bias.view(-1, 1, 1)
+
+
+def _conv_norm(module, x: torch.Tensor, relu: bool) -> torch.Tensor:
+    """mmcv ConvModule by hand: conv (padding k // 2), its norm, ReLU."""
+    conv = module.conv
+    out = F.conv2d(x, conv.weight, conv.bias, padding=conv.kernel_size[0] // 2)
+    norm = module.norm
+    if isinstance(norm, nn.GroupNorm):
+        out = _group_norm(out, norm)
+    elif isinstance(norm, nn.BatchNorm2d):
+        out = _batch_norm_eval(out, norm)
+    return torch.relu(out) if relu else out
+
+
+def _authors_neck(neck: DfMFeatureNeck, feats) -> tuple:
+    """Their SPPUNetNeck.forward by hand: SPP (floor pooling, 1x1
+    conv + norm + ReLU, bilinear align_corners=True back to stride 4),
+    concat [stages 2-4, SPP in cell order], upconv_module (per stage:
+    conv + BN, then relu(up_half_pixel(x) + redir(skip))), lastconv (3x3
+    conv + GN + ReLU, 1x1 conv), rpnconv (two 3x3 conv + GN + ReLU)."""
+    size = feats[2].shape[-2:]
+    spp = [
+        _bilinear_corners(
+            _conv_norm(branch, _floor_pool(feats[-1], (cell, cell)), True),
+            size) for cell, branch in zip(neck.spp_cells, neck.spp_branches)
+    ]
+    concat = torch.cat([*feats[2:], *spp], 1)
+    x = concat
+    for up_conv, skip_conv, skip in zip(neck.up_convs, neck.skip_convs,
+                                        (feats[1], feats[0])):
+        x = _conv_norm(up_conv, x, False)
+        x = torch.relu(
+            _bilinear_half_pixel_2x(x) + _conv_norm(skip_conv, skip, False))
+    x = _conv_norm(neck.geo_head[0], x, True)
+    geo_full = F.conv2d(x, neck.geo_head[1].weight)
+    sem = _conv_norm(neck.sem_head[1],
+                     _conv_norm(neck.sem_head[0], concat, True), True)
+    return concat, geo_full, sem
+
+
+def _authors_layout_neck(**kwargs) -> DfMFeatureNeck:
+    return DfMFeatureNeck(
+        spp_norm_cfg=dict(type='GN', num_groups=32),
+        up_norm_cfg=dict(type='BN'),
+        spp_mode='floor_align_corners',
+        upsample_mode='half_pixel',
+        **kwargs)
+
+
+def test_reference_resamplers_match_torch():
+    """The by-hand resamplers of these tests are torch's definitions (so
+    the neck checks below test the neck, not the references)."""
+    x = torch.randn(1, 2, 5, 7, dtype=torch.float64)
+    torch.testing.assert_close(
+        _bilinear_half_pixel_2x(x),
+        F.interpolate(x, scale_factor=2, mode='bilinear', align_corners=False),
+        atol=1e-12,
+        rtol=0)
+    for size in ((11, 23), (1, 4)):
+        torch.testing.assert_close(
+            _bilinear_corners(x, size),
+            F.interpolate(x, size, mode='bilinear', align_corners=True),
+            atol=1e-12,
+            rtol=0)
+    torch.testing.assert_close(
+        _floor_pool(x, (2, 3)), F.avg_pool2d(x, (2, 3)), atol=1e-12, rtol=0)
+
+
+@pytest.mark.numerics
+def test_authors_layout_matches_by_hand():
+    """Their neck function on an odd stride-4 map (11 x 23: the floor
+    pooling drops the last rows/columns of every cell size used; the
+    coarsest gives a 1 x 2 map) with exact x2 sizes (44 x 92 -> 22 x 46):
+    SPP, concat order, the U-Net's ReLU after the skip add, the geometric
+    and semantic heads. GN of the SPP branches, BN (eval, random running
+    statistics) in the U-Net, float64.
+
+    Catches ceil-mode pooling, cell-centre resampling, the aligned x2
+    upsampling and the U-Net norm left at GN (each O(0.1) or more)."""
+    torch.manual_seed(3)
+    neck = _authors_layout_neck(
+        in_channels=(3, 16, 32, 32, 32),
+        spp_channels=32,
+        spp_cells=(8, 4, 3),
+        up_channels=(16, 8),
+        geo_channels=(8, 8),
+        sem_channels=(32, 8),
+        norm_cfg=dict(type='GN', num_groups=4),
+        pyramid_cfg=None)
+    _symmetrize_and_randomize(neck)
+    neck.eval()
+    _float64(neck)
+    feats = [
+        torch.randn(2, c, h, w, dtype=torch.float64)
+        for c, (h, w) in zip(neck.in_channels, ((44, 92), (22, 46), (11, 23),
+                                                (11, 23), (11, 23)))
+    ]
+    seen = []
+    neck.sem_head.register_forward_hook(
+        lambda module, args, output: seen.append(args[0]))
+    with torch.no_grad():
+        outs = neck(feats)
+        concat, geo_full, sem = _authors_neck(neck, feats)
+    torch.testing.assert_close(seen[0], concat, atol=1e-12, rtol=0)
+    torch.testing.assert_close(outs['geo_full'], geo_full, atol=1e-10, rtol=0)
+    torch.testing.assert_close(outs['sem'], sem, atol=1e-10, rtol=0)
+    torch.testing.assert_close(outs['geo'], geo_full[..., ::4, ::4])
+    default = DfMFeatureNeck(
+        in_channels=(3, 16, 32, 32, 32),
+        spp_channels=32,
+        spp_cells=(8, 4, 3),
+        up_channels=(16, 8),
+        geo_channels=(8, 8),
+        sem_channels=(32, 8),
+        norm_cfg=dict(type='GN', num_groups=4),
+        spp_norm_cfg=dict(type='GN', num_groups=32),
+        up_norm_cfg=dict(type='BN'),
+        pyramid_cfg=None).eval().double()
+    default.load_state_dict(neck.state_dict())
+    with torch.no_grad():
+        aligned = default(feats)
+    assert (aligned['geo_full'] - geo_full).abs().max() > 1e-2
+    assert (aligned['sem'] - sem).abs().max() > 1e-2
+
+
+def test_authors_layout_state_dict_and_counts():
+    """Keys of the U-Net with ``up_norm_cfg=BN`` (``bn``, no conv bias) and
+    of the GN SPP branches, and the sizes of the release's neck at the
+    paper's widths: SPP 16,640, U-Net 351,456 (+ 388 BN buffer elements),
+    lastconv 10,304, rpnconv 627,008 parameters."""
+    neck = _authors_layout_neck(pyramid_cfg=None)
+    state = neck.state_dict()
+    bn = ('weight', 'bias', 'running_mean', 'running_var',
+          'num_batches_tracked')
+    unet = {
+        f'{name}.{i}.{leaf}'
+        for name in ('up_convs', 'skip_convs')
+        for i in (0, 1)
+        for leaf in ('conv.weight', *(f'bn.{b}' for b in bn))
+    }
+    assert {k
+            for k in state
+            if k.startswith(('up_convs.', 'skip_convs.'))} == unet
+    assert {k
+            for k in state if k.startswith('spp_branches.0.')} == {
+                'spp_branches.0.conv.weight', 'spp_branches.0.gn.weight',
+                'spp_branches.0.gn.bias'
+            }
+    assert 'geo_head.0.gn.weight' in state  # other convs keep norm_cfg
+
+    def count(prefix):
+        return sum(p.numel() for n, p in neck.named_parameters()
+                   if n.startswith(prefix))
+
+    assert count('spp_branches.') == 16640
+    assert count('up_convs.') + count('skip_convs.') == 351456
+    assert count('geo_head.') == 10304
+    assert count('sem_head.') == 627008
+    assert sum(b.numel() for b in neck.buffers()) == 388
+    # defaults unchanged: GN U-Net
+    default = DfMFeatureNeck(pyramid_cfg=None).state_dict()
+    assert 'up_convs.0.gn.weight' in default
+    assert not any('.bn.' in k for k in default)
+
+
+def test_authors_layout_bad_inputs():
+    neck = _authors_layout_neck(pyramid_cfg=None)
+    feats = [
+        torch.randn(1, c, h, w)
+        for c, (h, w) in zip(neck.in_channels, ((32, 63), (16, 32), (8, 16),
+                                                (8, 16), (8, 16)))
+    ]
+    with pytest.raises(ValueError, match='exactly, upsample_mode=half_pixel'):
+        neck(feats)
+    with pytest.raises(ValueError, match='spp_mode must be one of'):
+        DfMFeatureNeck(spp_mode='floor')
+    with pytest.raises(ValueError, match='upsample_mode must be one of'):
+        DfMFeatureNeck(upsample_mode='bilinear')

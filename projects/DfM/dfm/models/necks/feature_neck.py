@@ -28,8 +28,18 @@ exactly: :func:`upsample2x_aligned` samples the coarse map at ``i / 2`` and
 :func:`spp_upsample_aligned` at the centres of the pooling cells. No input
 size divisibility is required; the data pipeline's padding to multiples of
 32 keeps every pyramid level's last row/column inside the image.
+
+The DfM release (LIGA-Stereo's neck) resamples differently, which its
+weights were trained with: ``spp_mode='floor_align_corners'`` pools over
+whole cells only (``avg_pool2d`` floor mode: the rows/columns past the last
+whole cell are not seen) and upsamples with ``F.interpolate(bilinear,
+align_corners=True)`` from the first to the last pooled value;
+``upsample_mode='half_pixel'`` upsamples x2 with ``F.interpolate(
+scale_factor=2, bilinear, align_corners=False)`` (sizes must double
+exactly); ``up_norm_cfg=dict(type='BN')`` gives the U-Net convs their
+BatchNorm.
 """
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -37,6 +47,9 @@ from mmcv.cnn import ConvModule
 from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import Tensor, nn
+
+SPP_MODES = ('aligned', 'floor_align_corners')
+UPSAMPLE_MODES = ('aligned', 'half_pixel')
 
 
 def upsample2x_aligned(x: Tensor, size: Tuple[int, int]) -> Tensor:
@@ -153,6 +166,19 @@ class DfMFeatureNeck(BaseModule):
             leave 1-2 pooled pixels per image, where GroupNorm's per-sample
             statistics make the branch output constant and BatchNorm fails
             at batch size 1.
+        up_norm_cfg (dict, optional): Normalization of the U-Net's
+            ``up_convs`` and ``skip_convs``. Defaults to None (``norm_cfg``).
+        spp_mode (str): SPP pooling and resampling. ``'aligned'``:
+            ``avg_pool2d(ceil_mode=True)`` (every pixel counted) and
+            :func:`spp_upsample_aligned` (pooled values at their cells'
+            centres). ``'floor_align_corners'``: ``avg_pool2d`` in floor mode
+            and ``F.interpolate(bilinear, align_corners=True)``. In both the
+            cell is clamped to the map size. Defaults to ``'aligned'``.
+        upsample_mode (str): U-Net x2 upsampling. ``'aligned'``:
+            :func:`upsample2x_aligned` (sizes ``2n - 1`` or ``2n``).
+            ``'half_pixel'``: ``F.interpolate(scale_factor=2, bilinear,
+            align_corners=False)`` (sizes exactly ``2n``). Defaults to
+            ``'aligned'``.
         init_cfg (dict, optional): mmengine init config. Defaults to None.
     """
 
@@ -175,8 +201,17 @@ class DfMFeatureNeck(BaseModule):
                  norm_cfg: dict = dict(
                      type='GN', num_groups=32, requires_grad=True),
                  spp_norm_cfg: Optional[dict] = None,
+                 up_norm_cfg: Optional[dict] = None,
+                 spp_mode: str = 'aligned',
+                 upsample_mode: str = 'aligned',
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
+        if spp_mode not in SPP_MODES:
+            raise ValueError(
+                f'spp_mode must be one of {SPP_MODES}, got {spp_mode!r}')
+        if upsample_mode not in UPSAMPLE_MODES:
+            raise ValueError(f'upsample_mode must be one of {UPSAMPLE_MODES}'
+                             f', got {upsample_mode!r}')
         if len(in_channels) != 5:
             raise ValueError(
                 'in_channels must list the image and four backbone stages '
@@ -189,6 +224,10 @@ class DfMFeatureNeck(BaseModule):
         self.spp_cells = tuple(spp_cells)
         self.geo_channels = tuple(geo_channels)
         self.sem_channels = tuple(sem_channels)
+        self.spp_mode = spp_mode
+        self.upsample_mode = upsample_mode
+        if up_norm_cfg is None:
+            up_norm_cfg = norm_cfg
 
         def conv(cin: int,
                  cout: int,
@@ -209,12 +248,12 @@ class DfMFeatureNeck(BaseModule):
         concat_channels = sum(in_channels[2:]) + spp_channels * len(spp_cells)
         self.concat_channels = concat_channels
         self.up_convs = nn.ModuleList([
-            conv(concat_channels, up_channels[0], 3, False),
-            conv(up_channels[0], up_channels[1], 3, False)
+            conv(concat_channels, up_channels[0], 3, False, up_norm_cfg),
+            conv(up_channels[0], up_channels[1], 3, False, up_norm_cfg)
         ])
         self.skip_convs = nn.ModuleList([
-            conv(in_channels[1], up_channels[0], 3, False),
-            conv(in_channels[0], up_channels[1], 3, False)
+            conv(in_channels[1], up_channels[0], 3, False, up_norm_cfg),
+            conv(in_channels[0], up_channels[1], 3, False, up_norm_cfg)
         ])
         self.geo_head = nn.Sequential(
             conv(up_channels[1], geo_channels[0], 3, True),
@@ -250,15 +289,20 @@ class DfMFeatureNeck(BaseModule):
             raise ValueError('DfMFeatureNeck: feats[2:] must share one '
                              'stride-4 size, got '
                              f'{[tuple(f.shape[-2:]) for f in feats[2:]]}')
+        exact = self.upsample_mode == 'half_pixel'
         for fine, coarse in ((1, 2), (0, 1)):
             for n_fine, n_coarse in zip(feats[fine].shape[-2:],
                                         feats[coarse].shape[-2:]):
-                if n_fine not in (2 * n_coarse - 1, 2 * n_coarse):
+                allowed = (2 * n_coarse, ) if exact else (2 * n_coarse - 1,
+                                                          2 * n_coarse)
+                if n_fine not in allowed:
                     raise ValueError(
                         f'DfMFeatureNeck: feats[{fine}] size '
                         f'{tuple(feats[fine].shape[-2:])} is not twice '
                         f'feats[{coarse}] size '
-                        f'{tuple(feats[coarse].shape[-2:])} (ceil halving)')
+                        f'{tuple(feats[coarse].shape[-2:])} ' +
+                        ('(exactly, upsample_mode=half_pixel: pad the input '
+                         'to a multiple of 4)' if exact else '(ceil halving)'))
 
     def _check_outputs(self, outputs: Optional[Sequence[str]],
                        semantic_index: Optional[Tensor],
@@ -284,6 +328,33 @@ class DfMFeatureNeck(BaseModule):
                     f'{semantic_index!r}')
             semantic_index = index.to(torch.long)
         return set(outputs), semantic_index
+
+    def _spp(self, last: Tensor) -> List[Tensor]:
+        """SPP branches on the last stage (B, C4, h, w): a list of
+        (B, spp_channels, h, w) maps, one per cell size in order."""
+        size = tuple(last.shape[-2:])
+        spp = []
+        for cell, branch in zip(self.spp_cells, self.spp_branches):
+            kernel = (min(cell, size[0]), min(cell, size[1]))
+            if self.spp_mode == 'aligned':
+                pooled = F.avg_pool2d(last, kernel, kernel, ceil_mode=True)
+                spp.append(spp_upsample_aligned(branch(pooled), size, kernel))
+            else:
+                pooled = F.avg_pool2d(last, kernel, kernel)
+                spp.append(
+                    F.interpolate(
+                        branch(pooled),
+                        size,
+                        mode='bilinear',
+                        align_corners=True))
+        return spp
+
+    def _upsample2x(self, x: Tensor, size: Sequence[int]) -> Tensor:
+        """x2 upsampling of the U-Net (B, C, h, w) -> (B, C, *size)."""
+        if self.upsample_mode == 'aligned':
+            return upsample2x_aligned(x, tuple(size))
+        return F.interpolate(
+            x, scale_factor=2.0, mode='bilinear', align_corners=False)
 
     def forward(self,
                 feats: Sequence[Tensor],
@@ -319,26 +390,17 @@ class DfMFeatureNeck(BaseModule):
         outputs, semantic_index = self._check_outputs(outputs, semantic_index,
                                                       feats[0].shape[0])
         img, stage1 = feats[0], feats[1]
-        stride4_size = tuple(feats[2].shape[-2:])
-        last = feats[-1]
-        spp = []
-        for cell, branch in zip(self.spp_cells, self.spp_branches):
-            kernel = (min(cell, stride4_size[0]), min(cell, stride4_size[1]))
-            pooled = F.avg_pool2d(last, kernel, kernel, ceil_mode=True)
-            spp.append(
-                spp_upsample_aligned(branch(pooled), stride4_size, kernel))
-        concat = torch.cat([*feats[2:], *spp], dim=1)
+        concat = torch.cat([*feats[2:], *self._spp(feats[-1])], dim=1)
 
         outs = {}
         if outputs & {'geo', 'geo_full'}:
             x = self.up_convs[0](concat)
             x = F.relu(
-                upsample2x_aligned(x, stage1.shape[-2:]) +
+                self._upsample2x(x, stage1.shape[-2:]) +
                 self.skip_convs[0](stage1))
             x = self.up_convs[1](x)
             x = F.relu(
-                upsample2x_aligned(x, img.shape[-2:]) +
-                self.skip_convs[1](img))
+                self._upsample2x(x, img.shape[-2:]) + self.skip_convs[1](img))
             hidden, last_conv = self.geo_head
             if 'geo_full' in outputs:
                 outs['geo_full'] = last_conv(hidden(x))
