@@ -308,13 +308,13 @@ def test_checkpoint_that_does_not_fit(tiny_cfg, tiny_checkpoint, tmp_path):
         DfMInferencer(other, str(tiny_checkpoint), device='cpu')
     state = torch.load(tiny_checkpoint, weights_only=True)['state_dict']
     state['extra.weight'] = torch.zeros(1)
-    del state['depth_head.conv.bias']
+    del state['fusion.phi.bias']
     edited = tmp_path / 'edited.pth'
     torch.save(state, edited)
     with pytest.raises(
             ValueError,
             match=r'1 key\(s\) missing from the '
-            r'checkpoint, e\.g\. depth_head\.conv\.bias; 1 key'
+            r'checkpoint, e\.g\. fusion\.phi\.bias; 1 key'
             r'\(s\) unexpected in the checkpoint, e\.g\. '
             r'extra\.weight'):
         DfMInferencer(tiny_cfg, str(edited), device='cpu')
