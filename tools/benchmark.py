@@ -7,7 +7,11 @@ Usage::
         [--repeats 3] [--warmup 1] [--shape 320 1248] [--threads N] \\
         [--skip-train] [--skip-pipeline] [--pipeline-samples 20] \\
         [--train-variants fp32 cp bf16 cp+bf16] [--kitti-sample DIR] \\
-        [--sequence]
+        [--sequence] [--model-size]
+
+    # the model-size report alone (parameters and FLOPs per stage)
+    python tools/benchmark.py --model-size --skip-inference --skip-train \\
+        --skip-pipeline --threads 1
 
 Defaults: the paper config (``configs/dfm/dfm_r34_8xb1-60e_kitti-3class.py``)
 and the lean config, one preceding frame, the paper's input (KITTI bottom
@@ -59,6 +63,17 @@ Every measurement runs in a fresh subprocess, so its peak memory is its own.
   own ops). The cost volume's warp is bilinear sampling, which
   FlopCounterMode does not count (its few matmuls are in ``other``). The
   cached / uncached ratios of both follow the table.
+- Model size (``--model-size``): parameters per stage of each config
+  (built by mmdet3d's ``MODELS``) next to the authors' KITTI model, and
+  the config's FLOPs per stage of one inference forward
+  (``model.test_step``, batch 1, the current frame and ``--num-prev``
+  preceding ones) under ``FlopCounterMode``. Stages and the authors'
+  parameter counts: ``dfm.compat.official_layout`` (their counts are
+  derived from their module definitions: their release needs mmcv 1.x /
+  mmdet 2.x, and its LiDAR teacher CUDA ops, so none of its modules can be
+  built, nor its FLOPs counted, here). A module's FLOPs go to the stage of
+  the longest module path listed for it (``neck.sem_pyramid``: the 2D
+  auxiliary head, not the neck).
 - Data pipeline: samples/s of the config's training pipeline (flip,
   resize, crop, pad, LiDAR depth map; 2 frames at KITTI size) on a KITTI
   tree built in a temporary folder around the real shared sample
@@ -213,11 +228,14 @@ class StageProfiler:
         # activation checkpointing re-runs forwards inside the backward
         # pass: that time belongs to 'backward', the hooks stay quiet
 
-        def pre(stage):
+        def pre(stage, after: Optional[str] = None):
 
             def hook(module, args):
-                if 'backward' not in self._open:
-                    self.start(stage)
+                if 'backward' in self._open:
+                    return
+                if after in self._open:
+                    self.stop(after)
+                self.start(stage)
 
             return hook
 
@@ -241,8 +259,11 @@ class StageProfiler:
         model.aggregation.register_forward_pre_hook(pre('3D aggregation'))
         model.depth_head.register_forward_hook(
             post('3D aggregation', then='lifting'))
-        model.voxel_lifting.register_forward_hook(post('lifting'))
-        model.voxel_to_bev.register_forward_pre_hook(pre('BEV + head'))
+        # the voxel lifting runs once (semantic_depth='coarse') or twice
+        # ('fine_detached': the fine distribution, then the geometry
+        # volume): the lifting stage ends where the BEV stage begins
+        model.voxel_to_bev.register_forward_pre_hook(
+            pre('BEV + head', after='lifting'))
         model.bbox_head.register_forward_hook(post('BEV + head'))
         for owner, name in ((model.bbox_head, 'predict_by_feat'),
                             (model.depth_head, 'predict_depth_map'),
@@ -425,9 +446,14 @@ def _sequence_batches(shape, num_prev: int, num_steps: int) -> List[dict]:
     return batches
 
 
-def _flops_per_stage(model, run: Callable[[], None]) -> Dict[str, float]:
-    """FLOPs of one ``run`` per :data:`FLOP_STAGES` stage (by the module
-    hierarchy of ``FlopCounterMode``), ``other`` and ``total``."""
+def _flops_per_stage(
+        model,
+        run: Callable[[], None],
+        stages: Dict[str, tuple] = FLOP_STAGES) -> Dict[str, float]:
+    """FLOPs of one ``run`` per stage of ``stages`` (stage -> module paths
+    in the detector; the FLOPs of a module go to the stage of the longest
+    listed path it lies under), by the module hierarchy of
+    ``FlopCounterMode``, and ``other`` and ``total``."""
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter:
@@ -437,13 +463,22 @@ def _flops_per_stage(model, run: Callable[[], None]) -> Dict[str, float]:
         for name, ops in counter.get_flop_counts().items()
     }
     root = type(model).__name__
-    flops = {
-        stage: sum(counts.get(f'{root}.{child}', 0.0) for child in children)
-        for stage, children in FLOP_STAGES.items()
-    }
+    paths = {path: stage for stage, mods in stages.items() for path in mods}
+
+    def inclusive(path: str) -> float:
+        return counts.get(f'{root}.{path}', 0.0)
+
+    flops = dict.fromkeys(stages, 0.0)
+    for path, stage in paths.items():
+        nested = [q for q in paths if q.startswith(path + '.')]
+        # the nearest listed sub-modules count for their own stages
+        nearest = [
+            q for q in nested
+            if not any(q.startswith(r + '.') for r in nested)
+        ]
+        flops[stage] += inclusive(path) - sum(inclusive(q) for q in nearest)
     flops['total'] = counts.get('Global', 0.0)
-    flops['other'] = flops['total'] - sum(flops[stage]
-                                          for stage in FLOP_STAGES)
+    flops['other'] = flops['total'] - sum(flops[stage] for stage in stages)
     return flops
 
 
@@ -509,6 +544,47 @@ def sequence_worker(spec: dict) -> dict:
                     model, lambda: step_fn(batches[name][-1], num_steps - 1)))
     out['memory_method'] = profiler.memory.method
     return out
+
+
+def _has_module(model, path: str) -> bool:
+    for name in path.split('.'):
+        model = getattr(model, name, None)
+        if model is None:
+            return False
+    return True
+
+
+def model_size_worker(spec: dict) -> dict:
+    """Parameters per stage of the config and of the authors' model, and
+    the config's FLOPs per stage of one inference forward (module
+    docstring)."""
+    from dfm.compat import (STAGES, official_parameter_numels,
+                            parameters_by_stage)
+
+    device = torch.device(spec['device'])
+    _, model = _build_model(spec['config'], device)
+    model.eval()
+    data = _batch(_results(spec['shape'], spec['num_prev']), ['img'])
+
+    def run():
+        with torch.no_grad():
+            model.test_step(copy.copy(data))
+
+    return dict(
+        threads=torch.get_num_threads(),
+        params=parameters_by_stage(
+            ((name, p.numel()) for name, p in model.named_parameters()),
+            'ours'),
+        official=parameters_by_stage(official_parameter_numels(), 'official'),
+        present=[
+            stage.name for stage in STAGES if any(
+                _has_module(model, path) for path in stage.ours)
+        ],
+        inference_stages=[stage.name for stage in STAGES if stage.inference],
+        official_stages=[stage.name for stage in STAGES if stage.official],
+        flops=_flops_per_stage(model, run,
+                               {stage.name: stage.ours
+                                for stage in STAGES}))
 
 
 def train_worker(spec: dict) -> dict:
@@ -657,7 +733,8 @@ WORKERS = dict(
     infer=infer_worker,
     train=train_worker,
     pipeline=pipeline_worker,
-    sequence=sequence_worker)
+    sequence=sequence_worker,
+    model_size=model_size_worker)
 
 
 def _run_worker(spec: dict) -> dict:
@@ -840,6 +917,73 @@ def print_sequence(results: Dict[str, dict], args, device_name: str) -> None:
               'uncached FLOPs')
 
 
+def print_model_size(results: Dict[str, dict], args, device_name: str) -> None:
+    """Parameters per stage of each config next to the authors', totals,
+    and each config's FLOPs per stage of one inference forward."""
+    first = next(iter(results.values()))
+    official, official_stages = first['official'], first['official_stages']
+    header = [
+        'stage', *(f'{name} params' for name in results), 'authors params',
+        *(f'{name} GFLOP' for name in results)
+    ]
+
+    def cells(stage: str, key: str) -> List[str]:
+        """A row's cells of every config: parameters or GFLOP."""
+        return [
+            (f'{r[key][stage]:,}' if key == 'params' else
+             f'{r[key][stage] / 1e9:.1f}') if stage in r['present'] else '-'
+            for r in results.values()
+        ]
+
+    def at_inference(counts: Dict[str, int]) -> str:
+        return f'{sum(counts[s] for s in first["inference_stages"]):,}'
+
+    rows = []
+    for stage in official:
+        if stage in official_stages or any(stage in r['present']
+                                           for r in results.values()):
+            rows.append([
+                stage, *cells(stage, 'params'),
+                f'{official[stage]:,}' if stage in official_stages else '-',
+                *cells(stage, 'flops')
+            ])
+    blank = [''] * (len(results) + 1)
+    rows += [
+        [
+            'other (detector ops)', *blank,
+            *(f'{r["flops"]["other"] / 1e9:.1f}' for r in results.values())
+        ],
+        [
+            'total',
+            *(f'{sum(r["params"].values()):,}' for r in results.values()),
+            f'{sum(official.values()):,}', *(f'{r["flops"]["total"] / 1e9:.1f}'
+                                             for r in results.values())
+        ],
+        [
+            'stages run at inference',
+            *(at_inference(r['params']) for r in results.values()),
+            at_inference(official), *blank[1:]
+        ],
+    ]
+    title = ('Model size: parameters per stage (each config built by '
+             "MODELS; the authors' KITTI model: derived from their module "
+             'definitions) and FLOPs of one inference forward (test_step, '
+             f'batch 1, {args.num_prev + 1} frames of {args.shape[0]}x'
+             f'{args.shape[1]}, {device_name}, {first["threads"]} threads, '
+             'FlopCounterMode: grid sampling not counted)')
+    print(_table(title, header, rows))
+    print("  authors: parameter counts derived from their module definitions "
+          '(dfm.compat.official_layout; their checkpoint is not available), '
+          'buffers left out; their FLOPs cannot be counted here: their '
+          'modules need mmcv 1.x / mmdet 2.x (and the LiDAR teacher CUDA '
+          'sparse-convolution and voxelization ops), so none of them builds '
+          'on this stack')
+    print("  '-': no such stage in that model (the LiDAR teacher and the "
+          "imitation layers serve only the authors' training; the 2D "
+          'auxiliary head is trained but not run at inference: its FLOPs '
+          'are those of the semantic pyramid the neck computes for it)')
+
+
 def print_pipeline(result: dict) -> None:
     rows = [[name, f'{1000 * seconds:.1f}']
             for name, seconds in result['transforms'].items()]
@@ -886,6 +1030,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         action='store_true',
         help='also measure sequence inference per frame, uncached vs the '
         'feature cache (time and FLOPs per stage, ratios)')
+    parser.add_argument(
+        '--model-size',
+        action='store_true',
+        help="also report parameters per stage next to the authors' model "
+        'and FLOPs per stage of one inference forward')
     parser.add_argument('--skip-inference', action='store_true')
     parser.add_argument('--skip-train', action='store_true')
     parser.add_argument('--skip-pipeline', action='store_true')
@@ -945,6 +1094,13 @@ def main(argv=None) -> int:
             for name, path in configs.items()
         }
         print_sequence(results, args, device_name)
+        print()
+    if args.model_size:
+        results = {
+            name: _run_worker(dict(base, kind='model_size', config=path))
+            for name, path in configs.items()
+        }
+        print_model_size(results, args, device_name)
         print()
     if not args.skip_train:
         results = {
