@@ -307,18 +307,21 @@ class DfMDetector(Base3DDetector):
             prob = self.depth_head.coarse_distribution(depth_logits)
             voxels = lifting(
                 torch.cat([sem.unsqueeze(2) * prob.unsqueeze(1), p_geo],
-                          dim=1), cam2img)
+                          dim=1),
+                cam2img,
+                img_hw=img_hw)
         else:
             with torch.no_grad():
                 fine = self.depth_head.fine_distribution(depth_logits, img_hw)
                 prob = lifting(
                     fine.unsqueeze(1),
                     cam2img,
-                    stride=self.depth_head.out_stride)
-            sem_voxels = lifting.sample_map(sem, cam2img)
+                    stride=self.depth_head.out_stride,
+                    img_hw=img_hw)
+            sem_voxels = lifting.sample_map(sem, cam2img, img_hw=img_hw)
             voxels = torch.cat([
                 sem_voxels * prob.to(sem_voxels.dtype),
-                lifting(p_geo, cam2img)
+                lifting(p_geo, cam2img, img_hw=img_hw)
             ],
                                dim=1)
         return self.voxel_to_bev(voxels)

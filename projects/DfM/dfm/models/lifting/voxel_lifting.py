@@ -15,6 +15,13 @@ z_max]`` is given in this frame; the paper's range (Z depth [2, 59.6] m,
 X [-30, 30] m, Y (height, down) [-1, 3] m in camera axes) is
 ``[2.0, -30.4, -3.0, 59.6, 30.4, 1.0]`` with 0.2 m voxels (the official
 release's +-30.4 m width, a multiple of the voxel size and of 32 voxels).
+
+Two normalizations of the projected pixels (``StereoVolumeToVoxel``'s
+``normalize``): ``'feature'`` reads a stride-``s`` map at feature pixel
+``u / s`` (the project's pixel convention) and ``'padded_image'`` divides
+the image coordinate by the padded input size, ``2 u / (W_pad - 1) - 1``,
+for every map whatever its stride (the DfM release; a ``w``-column map is
+then read at column ``u (w - 1) / (W_pad - 1)``), with the release's masks.
 """
 from typing import Optional, Sequence, Tuple
 
@@ -25,6 +32,7 @@ from torch import Tensor, nn
 
 from ...geometry.box_frames import BEV2CAM
 from ...geometry.projection import pixels_to_grid, project_points
+from ...geometry.validation import check_hw
 from ..precision import autocast_disabled
 
 # Grid value for samples that must read zeros (outside every volume axis).
@@ -113,6 +121,50 @@ def stereo_to_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
     return grid.reshape(cam2img.shape[0], *grid_shape, 3)
 
 
+def padded_image_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
+                            img_hw: Tuple[int, int],
+                            depth_range: Tuple[float, float]) -> Tensor:
+    """``F.grid_sample`` coordinates of voxel centres normalized by the
+    padded input image (the DfM release's lifting).
+
+    A voxel projecting to image pixel ``(u, v)`` at depth ``d`` gets
+    ``(2 u / (W - 1) - 1, 2 v / (H - 1) - 1, 2 (d - d_min) / (d_max - d_min)
+    - 1)`` for a 5D ``F.grid_sample(align_corners=True)`` on any map of the
+    image, whatever its size. Voxels with ``u`` outside ``[0, W]`` or ``v``
+    outside ``[0, H]`` (both ends included) or ``d`` outside ``depth_range``
+    get an outside value, so they read exactly zero (the release multiplies
+    its samples by these masks).
+
+    Args:
+        centers_cam: ``(nz, ny, nx, 3)`` camera-frame voxel centres.
+        cam2img: ``(B, 4, 4)`` current-frame projections (augmented).
+        img_hw: ``(H, W)`` of the padded input image, both >= 2.
+        depth_range: ``(d_min, d_max)``: the volume's first and last depth
+            centres.
+
+    Returns:
+        ``(B, nz, ny, nx, 3)`` normalized ``(x, y, z)`` coordinates, float64.
+    """
+    if cam2img.dim() != 3 or cam2img.shape[-2:] != (4, 4):
+        raise ValueError('cam2img: expected (B, 4, 4), got '
+                         f'{tuple(cam2img.shape)}')
+    height, width = check_hw(img_hw, 'img_hw', 2)
+    d_min, d_max = depth_range
+    if not 0 < d_min < d_max:
+        raise ValueError(f'depth_range must satisfy 0 < min < max, got '
+                         f'{depth_range}')
+    grid_shape = centers_cam.shape[:3]
+    points = centers_cam.reshape(1, -1, 3).to(cam2img)  # (1, P, 3)
+    uv, depth = project_points(points.double(), cam2img.double())  # (B, P, .)
+    d_grid = 2 * (depth - d_min) / (d_max - d_min) - 1  # (B, P)
+    grid = torch.cat([pixels_to_grid(uv, (height, width)), d_grid[..., None]],
+                     dim=-1)
+    valid = ((uv[..., 0] >= 0) & (uv[..., 0] <= width) & (uv[..., 1] >= 0)
+             & (uv[..., 1] <= height) & (d_grid >= -1) & (d_grid <= 1))
+    grid = torch.where(valid[..., None], grid, grid.new_tensor(_OUTSIDE))
+    return grid.reshape(cam2img.shape[0], *grid_shape, 3)
+
+
 @MODELS.register_module()
 class StereoVolumeToVoxel(nn.Module):
     """Samples a stereo-space volume at the voxel centres of a BEV-frame grid.
@@ -123,6 +175,14 @@ class StereoVolumeToVoxel(nn.Module):
         voxel_size: ``(dx, dy, dz)`` in metres.
         depth_range: ``(d_min, d_max)`` first/last depth centre of the volume.
         stride: image pixels per volume pixel.
+        normalize: ``'feature'``: a stride-``s`` map is read at feature pixel
+            ``u / s`` (:func:`stereo_to_voxel_grid`; zeros outside the map's
+            pixel centres and behind the camera); ``'padded_image'``: every
+            map is read at ``2 u / (W_pad - 1) - 1`` of the padded input
+            image, voxels projecting outside ``[0, W_pad] x [0, H_pad]`` or
+            outside ``depth_range`` read zero
+            (:func:`padded_image_voxel_grid`, the DfM release); the sampling
+            methods then need ``img_hw``.
     """
 
     def __init__(self,
@@ -130,8 +190,13 @@ class StereoVolumeToVoxel(nn.Module):
                                                        30.4, 1.0),
                  voxel_size: Sequence[float] = (0.2, 0.2, 0.2),
                  depth_range: Tuple[float, float] = (2.0, 59.6),
-                 stride: int = 4) -> None:
+                 stride: int = 4,
+                 normalize: str = 'feature') -> None:
         super().__init__()
+        if normalize not in ('feature', 'padded_image'):
+            raise ValueError('normalize must be \'feature\' or '
+                             f'\'padded_image\', got {normalize!r}')
+        self.normalize = normalize
         self.point_cloud_range = tuple(point_cloud_range)
         self.voxel_size = tuple(voxel_size)
         self.depth_range = tuple(depth_range)
@@ -142,13 +207,31 @@ class StereoVolumeToVoxel(nn.Module):
             voxel_centers_cam(point_cloud_range, voxel_size).float(),
             persistent=False)
 
-    def grid(self, cam2img: Tensor, feat_hw: Tuple[int, int],
-             stride: int) -> Tensor:
-        """:func:`stereo_to_voxel_grid` of this grid's voxel centres for a
-        volume of ``feat_hw`` pixels at ``stride``: ``(B, nz, ny, nx, 3)``.
+    def grid(self,
+             cam2img: Tensor,
+             feat_hw: Tuple[int, int],
+             stride: int,
+             img_hw: Optional[Tuple[int, int]] = None) -> Tensor:
+        """Sampling coordinates of this grid's voxel centres in a map of
+        ``feat_hw`` pixels at ``stride``: ``(B, nz, ny, nx, 3)``
+        (:func:`stereo_to_voxel_grid` or, with ``normalize='padded_image'``,
+        :func:`padded_image_voxel_grid` of the padded input size ``img_hw``,
+        which the map must be a stride-``stride`` map of:
+        ``feat_hw = ceil(img_hw / stride)``).
         """
-        return stereo_to_voxel_grid(self.centers_cam, cam2img, feat_hw, stride,
-                                    self.depth_range)
+        if self.normalize == 'feature':
+            return stereo_to_voxel_grid(self.centers_cam, cam2img, feat_hw,
+                                        stride, self.depth_range)
+        if img_hw is None:
+            raise ValueError('StereoVolumeToVoxel(normalize=\'padded_image\')'
+                             ' needs img_hw, the padded input (H, W)')
+        expected = tuple(-(-int(n) // stride) for n in img_hw)
+        if tuple(feat_hw) != expected:
+            raise ValueError(f'a stride-{stride} map of the padded input '
+                             f'{tuple(img_hw)} must be {expected}, got '
+                             f'{tuple(feat_hw)}')
+        return padded_image_voxel_grid(self.centers_cam, cam2img, img_hw,
+                                       self.depth_range)
 
     def _check_batch(self, tensor: Tensor, dim: int, cam2img: Tensor,
                      name: str) -> None:
@@ -161,20 +244,24 @@ class StereoVolumeToVoxel(nn.Module):
     def forward(self,
                 volume: Tensor,
                 cam2img: Tensor,
-                stride: Optional[int] = None) -> Tensor:
+                stride: Optional[int] = None,
+                img_hw: Optional[Tuple[int, int]] = None) -> Tensor:
         """
         Args:
             volume: ``(B, C, D, h, w)`` stereo-space features; ``D`` uniform
                 bins over ``depth_range``, both ends included (any count).
             cam2img: ``(B, 4, 4)`` current-frame projections (augmented).
             stride: image pixels per volume pixel (default: ``stride``).
+            img_hw: ``(H, W)`` of the padded input image; needed by
+                ``normalize='padded_image'`` (``'feature'`` reads only the
+                volume's size and stride).
 
         Returns:
             ``(B, C, nz, ny, nx)`` voxel features (zeros outside the frustum).
         """
         self._check_batch(volume, 5, cam2img, 'volume')
         grid = self.grid(cam2img, tuple(volume.shape[-2:]),
-                         self.stride if stride is None else stride)
+                         self.stride if stride is None else stride, img_hw)
         # the sampling positions stay float32 under mixed precision
         dtype = _sample_dtype(volume)
         with autocast_disabled(volume.device):
@@ -188,22 +275,25 @@ class StereoVolumeToVoxel(nn.Module):
     def sample_map(self,
                    feat: Tensor,
                    cam2img: Tensor,
-                   stride: Optional[int] = None) -> Tensor:
+                   stride: Optional[int] = None,
+                   img_hw: Optional[Tuple[int, int]] = None) -> Tensor:
         """A 2D map read at each voxel centre's pixel (bilinear; zeros
-        outside the image and behind the camera), i.e. the map broadcast
-        along its rays.
+        outside the image and behind the camera, and with
+        ``normalize='padded_image'`` also outside ``depth_range``), i.e. the
+        map broadcast along its rays.
 
         Args:
             feat: ``(B, C, h, w)`` image-space features.
             cam2img: ``(B, 4, 4)`` current-frame projections (augmented).
             stride: image pixels per feature pixel (default: ``stride``).
+            img_hw: ``(H, W)`` of the padded input image (as ``forward``).
 
         Returns:
             ``(B, C, nz, ny, nx)``.
         """
         self._check_batch(feat, 4, cam2img, 'feat')
         grid = self.grid(cam2img, tuple(feat.shape[-2:]),
-                         self.stride if stride is None else stride)
+                         self.stride if stride is None else stride, img_hw)
         nz, ny, nx = self.grid_shape
         dtype = _sample_dtype(feat)
         with autocast_disabled(feat.device):
