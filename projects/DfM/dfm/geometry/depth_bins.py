@@ -55,6 +55,15 @@ class DepthBins:
         num_coarse_bins (int): Planes of the cost volume (paper 72).
         num_fine_bins (int): Bins of the depth loss (paper 288).
         stride (int): Image pixels per cost-volume pixel (paper 4).
+        volume_centers (str): Depths of the cost volume's planes.
+            ``'ends'``: the coarse centres (both ends of ``[min, max]``
+            included). ``'cells'``: the centres of ``num_coarse_bins`` equal
+            cells of ``[min, max]``, ``min + (i + 0.5) (max - min) /
+            num_coarse_bins`` (the DfM release's planes, 2.4 + 0.8 i for the
+            paper's values), while every other part (depth head, loss,
+            lifting) keeps the coarse centres: the release builds its volume
+            at the cell centres and reads it back as if at the coarse
+            centres, and its weights are trained with that.
     """
 
     min: float = 2.0
@@ -62,9 +71,13 @@ class DepthBins:
     num_coarse_bins: int = 72
     num_fine_bins: int = 288
     stride: int = 4
+    volume_centers: str = 'ends'
 
     def __post_init__(self) -> None:
         depth_bin_centers(self.min, self.max, self.num_coarse_bins)
+        if self.volume_centers not in ('ends', 'cells'):
+            raise ValueError('DepthBins: volume_centers must be \'ends\' or '
+                             f'\'cells\', got {self.volume_centers!r}')
         if self.num_fine_bins < self.num_coarse_bins:
             raise ValueError(f'DepthBins: num_fine_bins ({self.num_fine_bins})'
                              f' must be >= num_coarse_bins '
@@ -89,14 +102,31 @@ class DepthBins:
         return depth_bin_centers(self.min, self.max, self.num_fine_bins,
                                  **kwargs)
 
+    def volume_depth_cfg(self) -> Dict[str, float]:
+        """``dict(min, max, num_bins)`` of the cost volume's planes (uniform,
+        both ends included, see ``volume_centers``)."""
+        if self.volume_centers == 'ends':
+            low, high = float(self.min), float(self.max)
+        else:
+            cell = (self.max - self.min) / self.num_coarse_bins
+            low = self.min + 0.5 * cell
+            high = self.min + (self.num_coarse_bins - 0.5) * cell
+        return dict(min=low, max=high, num_bins=self.num_coarse_bins)
+
+    def volume_planes(self, **kwargs) -> torch.Tensor:
+        """``(num_coarse_bins,)`` depths of the cost volume's planes
+        (``dtype`` / ``device`` kwargs as :func:`depth_bin_centers`)."""
+        cfg = self.volume_depth_cfg()
+        return depth_bin_centers(cfg['min'], cfg['max'], cfg['num_bins'],
+                                 **kwargs)
+
     def child_overrides(self) -> Dict[str, Dict[str, object]]:
         """The config fields each child module of ``DfMDetector`` takes from
         this object, by the detector's attribute name (``'aggregation'``
         entries apply to each path)."""
-        volume = dict(
-            min=self.min, max=self.max, num_bins=self.num_coarse_bins)
         return dict(
-            cost_volume=dict(depth_cfg=volume, stride=self.stride),
+            cost_volume=dict(
+                depth_cfg=self.volume_depth_cfg(), stride=self.stride),
             aggregation=dict(num_bins=self.num_coarse_bins),
             fusion=dict(num_bins=self.num_coarse_bins),
             depth_head=dict(
