@@ -192,14 +192,15 @@ def test_head_bad_config_and_inputs_raise():
             torch.randn(1, 5, 3, 4), torch.zeros(1, 12, 16), None)
 
 
+@pytest.mark.parametrize('fine_upsample', ['aligned', 'align_corners'])
 @pytest.mark.parametrize('out_stride', [1, 2, 4])
-def test_sparse_fine_logits_equal_the_dense_ones(out_stride):
+def test_sparse_fine_logits_equal_the_dense_ones(out_stride, fine_upsample):
     """Catches the loss's sparse path (fine logits at the LiDAR pixels only,
     for memory) sampling other positions, another pixel order or other bin
     weights than the dense ``fine_logits``: equal in float64, where the only
     difference is the rounding of the grid coordinate (~1e-16 relative)."""
     torch.manual_seed(0)
-    head = _head(out_stride=out_stride).double()
+    head = _head(out_stride=out_stride, fine_upsample=fine_upsample).double()
     coarse = torch.randn(2, 5, 3, 4, dtype=torch.float64)
     dense = head.fine_logits(coarse, (12, 16))  # (2, 17, H_o, W_o)
     pixels = torch.rand(2, *dense.shape[-2:]) < 0.3
@@ -215,3 +216,105 @@ def test_sparse_fine_logits_equal_the_dense_ones(out_stride):
         loss = head.loss_by_feat(coarse, depth, None)['loss_depth']
         torch.testing.assert_close(
             loss, head.loss_depth(dense, depth, None), atol=1e-12, rtol=0)
+
+
+def _linear_align_corners(n_out: int, n_in: int) -> torch.Tensor:
+    """``(n_out, n_in)`` weights of 1D linear interpolation with
+    ``align_corners=True``: output ``i`` reads input ``i (n_in - 1) /
+    (n_out - 1)``."""
+    weights = torch.zeros(n_out, n_in, dtype=torch.float64)
+    for i in range(n_out):
+        src = i * (n_in - 1) / (n_out - 1) if n_out > 1 else 0.0
+        low = min(int(src), n_in - 1)
+        frac = src - low
+        weights[i, low] += 1 - frac
+        if frac > 0:
+            weights[i, low + 1] += frac
+    return weights
+
+
+def _releases_fine_logits(coarse: torch.Tensor, num_bins: int,
+                          out_hw) -> torch.Tensor:
+    """The DfM release's fine logits by hand (its ``upsample_cost``,
+    trilinear with ``align_corners=True``): the product of the three 1D
+    interpolations, bins ``j -> j (D_c - 1) / (D_f - 1)``, rows ``v -> v (h
+    - 1) / (H - 1)``, columns ``u -> u (w - 1) / (W - 1)``."""
+    _, num_coarse, height, width = coarse.shape
+    return torch.einsum('jd,yv,xu,bdvu->bjyx',
+                        _linear_align_corners(num_bins, num_coarse),
+                        _linear_align_corners(out_hw[0], height),
+                        _linear_align_corners(out_hw[1], width), coarse)
+
+
+@pytest.mark.parametrize('out_stride', [1, 2, 4])
+def test_align_corners_fine_upsample_hand_computed(out_stride):
+    """``fine_upsample='align_corners'``: the fine logits, distribution and
+    depth map of the release's upsampling by ``feat_stride / out_stride``
+    (float64 reference built from the index maps). The default differs
+    inside the map: output column ``u`` reads ``u / 4`` there, ``u 3 / 15``
+    here (column 8: 2.0 against 1.6).
+
+    Catches a half-pixel (``align_corners=False``) or stride-aligned
+    spatial map, the bins interpolated otherwise, and an output of another
+    size than the coarse grid times the factor."""
+    torch.manual_seed(1)
+    head = _head(out_stride=out_stride, fine_upsample='align_corners')
+    head = head.double()
+    coarse = torch.randn(2, 5, 3, 4, dtype=torch.float64)
+    out_hw = (12 // out_stride, 16 // out_stride)
+    expected = _releases_fine_logits(coarse, 17, out_hw)
+    fine = head.fine_logits(coarse, (12, 16))
+    assert fine.shape == (2, 17, *out_hw)
+    torch.testing.assert_close(fine, expected, atol=1e-12, rtol=0)
+    torch.testing.assert_close(
+        head.fine_distribution(coarse, (12, 16)),
+        expected.softmax(dim=1),
+        atol=1e-12,
+        rtol=0)
+    depth = torch.einsum('bjyx,j->byx', expected.softmax(dim=1),
+                         head.bin_centers.double())
+    if out_stride == 1:
+        torch.testing.assert_close(
+            head.predict_depth_map(coarse, (12, 16)),
+            depth,
+            atol=1e-12,
+            rtol=0)
+        aligned = _head(out_stride=1).double().fine_logits(coarse, (12, 16))
+        assert (aligned - fine).abs().max() > 0.1
+    else:
+        assert head.predict_depth_map(coarse, (12, 16)).shape == (2, 12, 16)
+
+
+def test_align_corners_is_the_releases_interpolate_call():
+    """With ``D_f = 4 D_c`` (the release's 72 -> 288) the fine logits are
+    ``F.interpolate(scale_factor=4, mode='trilinear', align_corners=True)``
+    of the ``(B, 1, D_c, h, w)`` logits, to the last bit."""
+    torch.manual_seed(2)
+    head = DfMDepthHead(
+        1,
+        with_conv=False,
+        depth_range=(2.0, 10.0),
+        num_coarse_bins=5,
+        num_bins=20,
+        feat_stride=4,
+        out_stride=1,
+        fine_upsample='align_corners')
+    coarse = torch.randn(2, 5, 3, 4)
+    release = F.interpolate(
+        coarse[:, None], scale_factor=4, mode='trilinear',
+        align_corners=True)[:, 0]
+    torch.testing.assert_close(
+        head.fine_logits(coarse, (12, 16)), release, atol=0, rtol=0)
+
+
+def test_align_corners_bad_sizes_raise():
+    with pytest.raises(ValueError, match='must divide feat_stride'):
+        _head(out_stride=3, fine_upsample='align_corners')
+    with pytest.raises(ValueError, match='fine_upsample'):
+        _head(fine_upsample='trilinear')
+    head = _head(fine_upsample='align_corners')
+    coarse = torch.randn(1, 5, 3, 4)
+    with pytest.raises(ValueError, match=r'must be \(12, 16\)'):
+        head.fine_logits(coarse, (12, 15))
+    with pytest.raises(ValueError, match=r'must be \(12, 16\)'):
+        head.fine_logits_at(coarse, torch.ones(1, 11, 16, dtype=torch.bool))

@@ -21,6 +21,11 @@ coarse *logits* ``(B, D_c, h, w)`` are trilinearly interpolated (the
 separable product of the two interpolations above) to ``(B, D_f, H_o,
 W_o)`` and the softmax is taken over the ``D_f`` fine bins; the coarse
 distribution (softmax over ``D_c``) feeds the voxel lifting.
+``DfMDepthHead(fine_upsample='align_corners')`` instead interpolates the
+logits as the DfM release does, ``F.interpolate(..., mode='trilinear',
+align_corners=True)`` by the integer factor ``feat_stride / out_stride``:
+output pixel ``u`` reads coarse column ``u (w - 1) / (W_o - 1)``, not
+``o u / s``.
 """
 from typing import Dict, Optional, Sequence, Tuple
 
@@ -176,6 +181,16 @@ class DfMDepthHead(BaseModule):
             builds a head without :meth:`loss`.
         with_cp: recompute the fine logits and the loss's intermediates in
             the backward pass instead of keeping them.
+        fine_upsample: spatial part of the fine logits' interpolation.
+            ``'aligned'``: output pixel ``u`` reads the coarse logits at
+            ``out_stride u / feat_stride`` (the stride convention, module
+            docstring). ``'align_corners'``: the DfM release's
+            ``F.interpolate(scale_factor=feat_stride / out_stride,
+            mode='trilinear', align_corners=True)`` of the ``(B, 1, D_c, h,
+            w)`` logits (the corner pixels of the two grids coincide; needs
+            ``out_stride`` to divide ``feat_stride`` and the output size to
+            be ``(h, w)`` times that factor). Both interpolate the bins
+            alike.
     """
 
     def __init__(self,
@@ -188,9 +203,13 @@ class DfMDepthHead(BaseModule):
                  out_stride: int = 1,
                  loss_depth: Optional[dict] = None,
                  with_cp: bool = False,
+                 fine_upsample: str = 'aligned',
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
         self.with_cp = with_cp
+        if fine_upsample not in ('aligned', 'align_corners'):
+            raise ValueError('fine_upsample must be \'aligned\' or '
+                             f'\'align_corners\', got {fine_upsample!r}')
         if len(depth_range) != 2:
             raise ValueError(f'depth_range must be (d_min, d_max), got '
                              f'{depth_range}')
@@ -202,6 +221,12 @@ class DfMDepthHead(BaseModule):
             if int(value) != value or value < 1:
                 raise ValueError(f'{name} must be an integer >= 1, got '
                                  f'{value}')
+        if fine_upsample == 'align_corners' and feat_stride % out_stride:
+            raise ValueError('fine_upsample=\'align_corners\' upsamples by '
+                             'an integer factor: out_stride '
+                             f'({out_stride}) must divide feat_stride '
+                             f'({feat_stride})')
+        self.fine_upsample = fine_upsample
         self.depth_range = (float(depth_range[0]), float(depth_range[1]))
         self.num_coarse_bins = num_coarse_bins
         self.num_bins = num_bins
@@ -276,9 +301,31 @@ class DfMDepthHead(BaseModule):
             raise ValueError(f'coarse_logits: expected (B, '
                              f'{self.num_coarse_bins}, h, w), got '
                              f'{tuple(coarse_logits.shape)}')
-        spatial = resample_feature_map(coarse_logits, self.out_size(img_size),
+        out_size = self.out_size(img_size)
+        if self.fine_upsample == 'align_corners':
+            self._check_align_corners_size(coarse_logits.shape[-2:], out_size)
+            return F.interpolate(
+                coarse_logits.unsqueeze(1),
+                size=(self.num_bins, *out_size),
+                mode='trilinear',
+                align_corners=True).squeeze(1)
+        spatial = resample_feature_map(coarse_logits, out_size,
                                        self.feat_stride, self.out_stride)
         return interpolate_depth_bins(spatial, self.num_bins)
+
+    def _check_align_corners_size(self, feat_hw: Sequence[int],
+                                  out_hw: Sequence[int]) -> None:
+        """The output of ``fine_upsample='align_corners'`` must be the
+        coarse grid times ``feat_stride / out_stride`` (the release's
+        ``scale_factor``)."""
+        factor = self.feat_stride // self.out_stride
+        expected = (int(feat_hw[0]) * factor, int(feat_hw[1]) * factor)
+        if tuple(int(n) for n in out_hw) != expected:
+            raise ValueError(
+                'fine_upsample=\'align_corners\' scales the coarse grid '
+                f'{tuple(feat_hw)} by {factor}: the output must be '
+                f'{expected}, got {tuple(out_hw)} (pad the image to a '
+                f'multiple of {self.feat_stride})')
 
     def fine_distribution(self, coarse_logits: Tensor,
                           img_size: Sequence[int]) -> Tensor:
@@ -398,16 +445,23 @@ class DfMDepthHead(BaseModule):
         counts = pixels.flatten(1).sum(dim=1)
         starts = counts.cumsum(0) - counts
         rank = torch.arange(owner.numel(), device=owner.device) - starts[owner]
-        ratio = self.out_stride / self.feat_stride
         dtype = coarse_logits.dtype
-        # resample_feature_map's grid, at the wanted pixels of each sample
-        # (padded to the largest count)
+        xs, ys = xs.to(dtype), ys.to(dtype)
+        if self.fine_upsample == 'align_corners':
+            # F.interpolate(align_corners=True): the corners of the output
+            # grid are the coarse grid's
+            out_h, out_w = pixels.shape[-2:]
+            self._check_align_corners_size((height, width), (out_h, out_w))
+            grid_x = 2 * xs / max(out_w - 1, 1) - 1
+            grid_y = 2 * ys / max(out_h - 1, 1) - 1
+        else:
+            # resample_feature_map's grid
+            ratio = self.out_stride / self.feat_stride
+            grid_x = 2 * (xs * ratio) / max(width - 1, 1) - 1
+            grid_y = 2 * (ys * ratio) / max(height - 1, 1) - 1
+        # at the wanted pixels of each sample (padded to the largest count)
         grid = coarse_logits.new_zeros(batch, 1, int(counts.max()), 2)
-        grid[owner, 0, rank] = torch.stack([
-            2 * (xs.to(dtype) * ratio) / max(width - 1, 1) - 1, 2 *
-            (ys.to(dtype) * ratio) / max(height - 1, 1) - 1
-        ],
-                                           dim=-1)
+        grid[owner, 0, rank] = torch.stack([grid_x, grid_y], dim=-1)
         sampled = F.grid_sample(
             coarse_logits,
             grid,
