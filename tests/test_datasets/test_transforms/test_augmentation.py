@@ -225,6 +225,99 @@ def test_pad_keeps_coordinates():
     np.testing.assert_allclose(results['cam2img'][0], P2)
 
 
+#: the data preprocessor's lists of the KITTI configs (ImageNet RGB means and
+#: stds; the DfM release applies them to the B, G, R channels in that order)
+IMG_MEAN = [123.675, 116.28, 103.53]
+IMG_STD = [58.395, 57.12, 57.375]
+
+
+def test_pad_with_the_means_normalizes_to_zero():
+    """Padding with per-channel float values (the DfM release pads after
+    ``Normalize`` with 0): the uint8 frames become float32 with their pixels
+    unchanged, the padded pixels hold the values exactly, and mmdet3d's
+    ``Det3DDataPreprocessor`` (``bgr_to_rgb=False``, the same ``mean``)
+    normalizes them to exactly 0 while the image pixels normalize as
+    unpadded ones.
+
+    Catches the values rounded into the uint8 image (124, 116, 104: 0.006,
+    -0.005, 0.008 after normalization) and a padding that changes the image
+    pixels or the geometry."""
+    from mmdet3d.registry import MODELS
+    from mmdet3d.structures import Det3DDataSample
+    rng = np.random.default_rng(3)
+    imgs = [
+        rng.integers(0, 256, (320, WIDTH, 3), dtype=np.uint8) for _ in range(2)
+    ]
+    results = MultiFramePad(
+        size_divisor=32, pad_val=IMG_MEAN).transform(make_results(imgs))
+    assert results['img_shape'] == results['pad_shape'] == (320, 1248)
+    np.testing.assert_allclose(results['cam2img'][0], P2)
+    for img, out in zip(imgs, results['img']):
+        assert out.dtype == np.float32 and out.shape == (320, 1248, 3)
+        np.testing.assert_array_equal(out[:, :WIDTH], img)
+        np.testing.assert_array_equal(
+            out[:, WIDTH:],
+            np.broadcast_to(np.float32(IMG_MEAN), (320, 1248 - WIDTH, 3)))
+    preprocessor = MODELS.build(
+        dict(
+            type='Det3DDataPreprocessor',
+            mean=IMG_MEAN,
+            std=IMG_STD,
+            bgr_to_rgb=False,
+            pad_size_divisor=32))
+    frames = torch.from_numpy(np.stack(results['img'])).permute(0, 3, 1, 2)
+    normalized = preprocessor(
+        dict(inputs=dict(img=[frames]),
+             data_samples=[Det3DDataSample()]))['inputs']['imgs'][0]
+    assert normalized.shape == (2, 3, 320, 1248)
+    assert (normalized[..., WIDTH:] == 0).all()
+    expected = (torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).double() -
+                torch.tensor(IMG_MEAN, dtype=torch.float64)[:, None, None]
+                ) / torch.tensor(
+                    IMG_STD, dtype=torch.float64)[:, None, None]
+    # float32 normalization of values below 256: < 1e-5 of 4.4
+    torch.testing.assert_close(
+        normalized[..., :WIDTH].double(), expected, atol=1e-5, rtol=0)
+
+
+def test_pad_keeps_the_dtype_when_it_holds_the_values():
+    """Integer pad values (one or per channel) keep uint8 frames uint8 (the
+    default ``pad_val=0`` as before); a float image keeps its dtype.
+
+    Catches (verified) a single number filled into the first channel only
+    (cv2's ``copyMakeBorder`` reads it as ``(v, 0, 0, 0)``)."""
+    img = np.full((30, 50, 3), 7, np.uint8)
+    for pad_val in (0, 5, (1, 2, 3), [0, 0, 0]):
+        out = MultiFramePad(
+            32, pad_val=pad_val).transform(make_results([img, img]))['img'][0]
+        assert out.dtype == np.uint8 and out.shape == (32, 64, 3)
+        np.testing.assert_array_equal(
+            out[:, 50:], np.broadcast_to(np.asarray(pad_val), (32, 14, 3)))
+    out = MultiFramePad(
+        32, pad_val=IMG_MEAN).transform(
+            make_results([img.astype(np.float64)] * 2))['img'][0]
+    assert out.dtype == np.float64
+    np.testing.assert_array_equal(out[31, 63], IMG_MEAN)
+    # a value a uint8 cannot hold (out of range) is not wrapped around
+    out = MultiFramePad(32, pad_val=300).transform(make_results([img]))['img']
+    assert out[0].dtype == np.float32 and (out[0][:, 50:] == 300).all()
+
+
+@pytest.mark.parametrize('pad_val', [
+    'mean', [], (1.0, float('nan'), 2.0), [1, 'a', 2], True,
+    float('inf'), None
+])
+def test_pad_rejects_bad_values(pad_val):
+    with pytest.raises(ValueError, match='pad_val'):
+        TRANSFORMS.build(dict(type='MultiFramePad', pad_val=pad_val))
+
+
+def test_pad_values_must_match_the_channels():
+    img = np.zeros((30, 50, 3), np.uint8)
+    with pytest.raises(ValueError, match='pad_val has 2 values'):
+        MultiFramePad(32, pad_val=(1., 2.)).transform(make_results([img]))
+
+
 # --------------------------------------------------------------------------
 # (2) canonical space: augment then warp == warp then augment
 

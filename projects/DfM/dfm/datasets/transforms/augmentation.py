@@ -24,7 +24,8 @@ sets ``img_shape`` and ``pad_shape`` to the padded size, like mmcv's
 transforms (from ``img_shape`` and ``lidar2img``); finding ``depth_map`` or
 ``fg_mask`` already in the results is an error.
 """
-from typing import Optional, Sequence, Tuple
+import numbers
+from typing import Optional, Sequence, Tuple, Union
 
 import mmcv
 import numpy as np
@@ -202,29 +203,92 @@ class MultiFramePad(MultiFrameTransform):
     Updates ``img``, ``img_shape`` and ``pad_shape`` (both the padded
     ``(H, W)``, as mmcv's ``Pad``), ``pad_size_divisor``.
 
+    A pad value the image's dtype cannot hold exactly (e.g. the float means
+    of a ``uint8`` image) makes the padded frames ``float32`` (the image's
+    pixels are kept exactly): ``pad_val`` = the data preprocessor's ``mean``
+    then pads with pixels that normalize to exactly 0, as padding after the
+    normalization does (the DfM release: ``Normalize`` then ``Pad``).
+
     Args:
         size_divisor: > 0 (32 for the backbone).
-        pad_val: value of the padded pixels.
+        pad_val: value of the padded pixels: one number for every channel,
+            or one per channel in the image's channel order.
     """
 
-    def __init__(self, size_divisor: int = 32, pad_val: float = 0) -> None:
+    def __init__(self,
+                 size_divisor: int = 32,
+                 pad_val: Union[float, Sequence[float]] = 0) -> None:
         if int(size_divisor) != size_divisor or size_divisor <= 0:
             raise ValueError('size_divisor must be a positive integer, got '
                              f'{size_divisor}')
         self.size_divisor = int(size_divisor)
-        self.pad_val = pad_val
+        self.pad_val = _check_pad_val(pad_val)
 
     def _apply(self, results: dict, num_frames: int, hw: Tuple[int,
                                                                int]) -> None:
         div = self.size_divisor
         padded = (-(-hw[0] // div) * div, -(-hw[1] // div) * div)
         results['img'] = [
-            mmcv.impad(img, shape=padded, pad_val=self.pad_val)
-            for img in results['img']
+            mmcv.impad(
+                self._padding_dtype(img),
+                shape=padded,
+                pad_val=self._channel_values(img)) for img in results['img']
         ]
         results['pad_shape'] = padded
         results['pad_size_divisor'] = div
 
+    def _channel_values(self, img: np.ndarray) -> Union[float, tuple]:
+        """The pad value of each channel (cv2 would fill a single number
+        into the first channel only)."""
+        if isinstance(self.pad_val, tuple) or img.ndim != 3:
+            return self.pad_val
+        return (self.pad_val, ) * img.shape[2]
+
+    def _padding_dtype(self, img: np.ndarray) -> np.ndarray:
+        """``img``, as ``float32`` when its dtype cannot hold the pad
+        values.
+
+        Raises:
+            ValueError: ``pad_val`` has one value per channel and the image
+                is not ``(H, W, C)`` with that many channels.
+        """
+        values = np.atleast_1d(np.asarray(self.pad_val, dtype=np.float64))
+        if isinstance(self.pad_val, tuple) and (img.ndim != 3 or img.shape[2]
+                                                != len(self.pad_val)):
+            raise ValueError(
+                f'MultiFramePad: pad_val has {len(self.pad_val)} values (one '
+                'per channel), expected (H, W, C) frames with as many '
+                f'channels, got {img.shape}')
+        if (values.astype(img.dtype) == values).all():
+            return img
+        return img.astype(np.float32)
+
     def __repr__(self) -> str:
         return (f'{self.__class__.__name__}(size_divisor={self.size_divisor}, '
                 f'pad_val={self.pad_val})')
+
+
+def _check_pad_val(
+        pad_val: Union[float, Sequence[float]]) -> Union[float, tuple]:
+    """``pad_val`` as a number or a tuple of numbers (``mmcv.impad``'s
+    per-channel form).
+
+    Raises:
+        ValueError: not a finite number or a non-empty sequence of them.
+    """
+    if isinstance(pad_val, numbers.Real) and not isinstance(pad_val, bool):
+        values, out = [pad_val], pad_val
+    elif (isinstance(pad_val, Sequence) and not isinstance(pad_val, str)
+          and len(pad_val) > 0 and all(
+              isinstance(v, numbers.Real) and not isinstance(v, bool)
+              for v in pad_val)):
+        values = list(pad_val)
+        out = tuple(float(v) for v in pad_val)
+    else:
+        raise ValueError('MultiFramePad: pad_val must be a number or a '
+                         'non-empty sequence of numbers (one per channel), '
+                         f'got {pad_val!r}')
+    if not np.isfinite(np.asarray(values, dtype=np.float64)).all():
+        raise ValueError(f'MultiFramePad: pad_val must be finite, got '
+                         f'{pad_val!r}')
+    return out
