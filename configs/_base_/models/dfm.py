@@ -15,9 +15,10 @@ voxel_size = [0.2, 0.2, 0.2]
 ground_z = -1.65
 # GroupNorm (batch-size free, works on CPU and in CPU-distributed runs) for
 # everything after the backbone; the backbone keeps BN to match ImageNet
-# ResNet checkpoints (use SyncBN on multi-GPU, GN for CPU-distributed runs)
+# ResNet checkpoints (use SyncBN on multi-GPU, GN for CPU-distributed runs);
+# 32 groups in the 2D and the 3D parts, as the authors' release
 norm_cfg = dict(type='GN', num_groups=32, requires_grad=True)
-norm_cfg_3d = dict(type='GN', num_groups=8, requires_grad=True)
+norm_cfg_3d = dict(type='GN', num_groups=32, requires_grad=True)
 backbone_norm_cfg = dict(type='BN', requires_grad=True)
 
 model = dict(
@@ -145,7 +146,9 @@ model = dict(
         # classification loss / (num_pos + 10), the box, direction and IoU
         # losses / max(num_pos, 10), num_pos averaged over the GPUs
         cls_normalizer_offset=10.0,
-        reg_normalizer_min=10.0),
+        reg_normalizer_min=10.0,
+        # the authors' direction classifier reads the classification tower
+        dir_branch='cls'),
     aux_2d_head=dict(
         type='DfMATSSHead',
         num_classes=3,

@@ -62,6 +62,29 @@ def test_layers(head):
     assert tuple(direction.shape) == (2, 6 * 2, *BEV_HW)
 
 
+@pytest.mark.parametrize('dir_branch', ['cls', 'reg'])
+def test_direction_classifier_reads_its_branch(cfg, dir_branch):
+    """``dir_branch='cls'`` (the authors' release, the base config's): the
+    direction logits are the 1x1 conv of the classification tower's
+    features; ``'reg'``: of the regression tower's."""
+    init_default_scope('mmdet3d')
+    head_cfg = copy.deepcopy(cfg.bbox_head)
+    head_cfg.update(
+        in_channels=16,
+        dir_branch=dir_branch,
+        train_cfg=copy.deepcopy(cfg.train_cfg),
+        test_cfg=copy.deepcopy(cfg.test_cfg))
+    head = MODELS.build(head_cfg)
+    x = torch.randn(1, 16, *BEV_HW)
+    tower = head.cls_convs if dir_branch == 'cls' else head.reg_convs
+    _, _, direction = head.forward_single(x)
+    assert torch.equal(direction, head.conv_dir_cls(tower(x)))
+    assert Config.fromfile(str(TINY_CONFIG.parent /
+                               'dfm.py')).model.bbox_head.dir_branch == 'cls'
+    with pytest.raises(ValueError, match='dir_branch'):
+        MODELS.build(dict(head_cfg, dir_branch='both'))
+
+
 def test_anchors_on_bev_cell_centres(cfg, head):
     anchors = head.prior_generator.grid_anchors([BEV_HW], device='cpu')[0]
     assert tuple(anchors.shape) == (1, *BEV_HW, 3, 2, 7)

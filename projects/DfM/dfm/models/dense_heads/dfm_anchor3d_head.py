@@ -64,8 +64,8 @@ class DfMAnchor3DHead(Anchor3DHead):
     Layout (the paper's): ``stacked_convs`` 3x3 conv layers for the
     classification branch and as many for the regression branch, then a
     ``pred_kernel_size`` conv for the class scores and one for the box
-    deltas, and a 1x1 conv on the regression branch for the direction
-    classifier.
+    deltas, and a 1x1 conv for the direction classifier on the branch
+    ``dir_branch`` names (the authors' release: the classification branch).
 
     Losses (``loss_by_feat``): mmdet3d's classification, box-delta and
     direction losses, plus ``loss_iou``: the IoU loss between the decoded
@@ -99,6 +99,9 @@ class DfMAnchor3DHead(Anchor3DHead):
         reg_normalizer_min (float): Lower bound of the box, direction and
             IoU losses' divisor, > 0. Defaults to 1 (no effect: the count
             is at least 1).
+        dir_branch (str): The tower the direction classifier reads:
+            ``'reg'`` (regression) or ``'cls'`` (classification, the
+            authors' release). Defaults to ``'reg'``.
         **kwargs: Arguments of ``Anchor3DHead`` (``num_classes``,
             ``in_channels``, ``feat_channels``, ``anchor_generator``,
             ``bbox_coder``, ``loss_cls``, ``loss_bbox``, ``loss_dir``,
@@ -113,7 +116,12 @@ class DfMAnchor3DHead(Anchor3DHead):
                  loss_iou: Optional[dict] = None,
                  cls_normalizer_offset: float = 0.0,
                  reg_normalizer_min: float = 1.0,
+                 dir_branch: str = 'reg',
                  **kwargs) -> None:
+        if dir_branch not in ('reg', 'cls'):
+            raise ValueError("dir_branch must be 'reg' or 'cls', got "
+                             f'{dir_branch!r}')
+        self.dir_branch = dir_branch
         if cls_normalizer_offset < 0:
             raise ValueError('cls_normalizer_offset must be >= 0, got '
                              f'{cls_normalizer_offset}')
@@ -185,8 +193,9 @@ class DfMAnchor3DHead(Anchor3DHead):
         """
         cls_feat = self.cls_convs(x)
         reg_feat = self.reg_convs(x)
+        dir_feat = cls_feat if self.dir_branch == 'cls' else reg_feat
         return (self.conv_cls(cls_feat), self.conv_reg(reg_feat),
-                self.conv_dir_cls(reg_feat))
+                self.conv_dir_cls(dir_feat))
 
     @staticmethod
     def _bev_metas(batch_input_metas: Sequence[dict]) -> List[dict]:
