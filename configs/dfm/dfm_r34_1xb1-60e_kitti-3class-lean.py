@@ -9,8 +9,8 @@ model = dict(
     depth_bins=dict(num_coarse_bins=48, num_fine_bins=192),
     neck=dict(pyramid_cfg=None),
     voxel_lifting=dict(voxel_size=[0.4, 0.4, 0.4]),
-    # 10 height cells of 0.4 m
-    voxel_to_bev=dict(num_height=10),
+    # 10 height cells of 0.4 m, averaged in pairs (32 x 5 = 160 channels)
+    voxel_to_bev=dict(num_height=10, height_stride=2),
     aux_2d_head=None)
 # the paper's warm-up lasts one epoch (464 iterations of 8 samples): 3712
 # iterations at batch 1 (CosineWarmupLR reaches 1 at end - 1)

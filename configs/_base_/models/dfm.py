@@ -64,6 +64,9 @@ model = dict(
     # the full-resolution geometric map at the reprojected sub-pixel
     # position; the volume itself is at stride 4
     cost_volume=dict(type='TemporalCostVolume', source_stride=1),
+    # each path as the authors': stem, one residual conv (x + GN(conv(x)),
+    # no activation), one hourglass, no output conv; the monocular path
+    # keeps a depth embedding (its input is constant along depth)
     aggregation=dict(
         type='DfMDualPathAggregation',
         mono_path=dict(
@@ -72,12 +75,16 @@ model = dict(
             out_channels=32,
             const_channels=32,
             depth_embedding=True,
+            res_block='single_conv',
+            out_conv=False,
             norm_cfg=norm_cfg_3d),
         stereo_path=dict(
             in_channels=64,
             mid_channels=32,
             out_channels=32,
             const_channels=32,
+            res_block='single_conv',
+            out_conv=False,
             norm_cfg=norm_cfg_3d)),
     # the paper's fusion: per-path depth-logit volumes (1 channel per depth),
     # phi a 1x1 conv from their 2 D channels to D weights; the fused logits
@@ -105,14 +112,18 @@ model = dict(
         point_cloud_range=point_cloud_range,
         voxel_size=voxel_size),
     # in: 32 (semantic x depth) + 32 (stereo feature) channels, derived by
-    # the detector; 20 height cells
+    # the detector; 20 height cells averaged in groups of 4 after one 3D
+    # conv (the authors': 32 x 5 = 160 BEV channels)
     voxel_to_bev=dict(
         type='VoxelToBEV',
         mid_channels=32,
         num_height=20,
-        height_stride=2,
+        height_reduction='avg_pool',
+        height_stride=4,
         norm_cfg=norm_cfg_3d),
-    bev_backbone=dict(type='BEVHourglass', channels=64, norm_cfg=norm_cfg),
+    # the authors' (LIGA-Stereo's) BEV hourglass layout
+    bev_backbone=dict(
+        type='BEVHourglass', channels=64, layout='liga', norm_cfg=norm_cfg),
     bbox_head=dict(
         type='DfMAnchor3DHead',
         num_classes=3,

@@ -33,8 +33,9 @@ model = dict(
             norm_cfg=norm_cfg)),
     fusion=dict(norm_cfg=norm_cfg),
     voxel_lifting=dict(voxel_size=voxel_size),
-    # 10 height cells
-    voxel_to_bev=dict(mid_channels=8, num_height=10, norm_cfg=norm_cfg),
+    # 10 height cells averaged in pairs (8 x 5 = 40 BEV channels)
+    voxel_to_bev=dict(
+        mid_channels=8, num_height=10, height_stride=2, norm_cfg=norm_cfg),
     bev_backbone=dict(channels=16, norm_cfg=norm_cfg),
     bbox_head=dict(feat_channels=16, norm_cfg=norm_cfg),
     aux_2d_head=dict(

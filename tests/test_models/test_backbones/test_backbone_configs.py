@@ -9,7 +9,11 @@ from mmengine.config import Config
 REPO = Path(__file__).resolve().parents[3]
 CONFIGS = REPO / 'configs'
 PAPER_CONFIG = CONFIGS / 'dfm' / 'dfm_r34_8xb1-60e_kitti-3class.py'
-KITTI_CONFIGS = sorted((CONFIGS / 'dfm').glob('*kitti*.py'))
+# the configs trained on KITTI (the official-weights config only runs the
+# authors' converted checkpoint: no initialization)
+KITTI_CONFIGS = sorted(
+    p for p in (CONFIGS / 'dfm').glob('*kitti*.py')
+    if not p.stem.endswith('-official-weights'))
 SYNTHETIC_CONFIGS = [
     CONFIGS / '_base_' / 'models' / 'dfm_tiny_synthetic.py', *sorted(
         (CONFIGS / 'dfm').glob('dfm_tiny_*.py'))

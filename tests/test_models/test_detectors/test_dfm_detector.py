@@ -453,7 +453,8 @@ def test_paper_config_builds():
     assert model.cost_volume.num_depths == 72
     assert model.depth_head.num_bins == 288
     assert model.voxel_lifting.grid_shape == (20, 304, 288)
-    assert model.voxel_to_bev.out_channels == 320
+    # the authors' height reduction: 32 channels x 5 heights
+    assert model.voxel_to_bev.out_channels == 160
     assert model.aux_2d_head.prior_generator.strides == [(4, 4), (8, 8),
                                                          (16, 16), (32, 32),
                                                          (64, 64)]
