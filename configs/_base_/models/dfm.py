@@ -165,13 +165,14 @@ model = dict(
         num_classes=3,
         in_channels=64,
         feat_channels=64,
-        stacked_convs=2,
+        # the authors': 4 convs per tower, one anchor per position of
+        # 16 * stride = 64 ... 1024 pixels
+        stacked_convs=4,
         norm_cfg=norm_cfg,
-        # one anchor per position, 8 * stride = 32 ... 512 pixels
         anchor_generator=dict(
             type='mmdet.AnchorGenerator',
             ratios=[1.0],
-            octave_base_scale=8,
+            octave_base_scale=16,
             scales_per_octave=1,
             strides=[4, 8, 16, 32, 64]),
         bbox_coder=dict(

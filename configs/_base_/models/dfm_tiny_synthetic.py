@@ -38,8 +38,13 @@ model = dict(
         mid_channels=8, num_height=10, height_stride=2, norm_cfg=norm_cfg),
     bev_backbone=dict(channels=16, norm_cfg=norm_cfg),
     bbox_head=dict(feat_channels=16, norm_cfg=norm_cfg),
+    # half-resolution images: half the paper's 2D anchor size
     aux_2d_head=dict(
-        in_channels=16, feat_channels=16, stacked_convs=1, norm_cfg=norm_cfg),
+        in_channels=16,
+        feat_channels=16,
+        stacked_convs=1,
+        norm_cfg=norm_cfg,
+        anchor_generator=dict(octave_base_scale=8)),
     # CPU-sized NMS (the paper's 4096 in / 500 out): mmcv's CPU rotated NMS
     # is quadratic in the boxes per class
     test_cfg=dict(nms_pre=1000, max_num=50))
