@@ -24,7 +24,9 @@ def atomic_write(path: PathLike) -> Iterator[Path]:
     rename on the same file system) and keeps its extension (so writers
     that pick the format from the name, e.g. ``cv2.imwrite`` or
     ``mmengine.dump``, write the right one). If the block raises, the
-    temporary file is removed and ``path`` is left as it was.
+    temporary file is removed and ``path`` is left as it was. The final
+    file gets the permissions of a newly created file (``0o666`` less the
+    umask), not the temporary file's private ``0o600``.
 
     Args:
         path (str | Path): The final file.
@@ -41,10 +43,18 @@ def atomic_write(path: PathLike) -> Iterator[Path]:
     tmp = Path(tmp_name)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    """The process's umask (read by setting it and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_text(path: PathLike, text: str) -> None:
