@@ -455,6 +455,9 @@ def test_paper_config_builds():
     assert model.voxel_lifting.grid_shape == (20, 304, 288)
     # the authors' height reduction: 32 channels x 5 heights
     assert model.voxel_to_bev.out_channels == 160
+    # the authors' 2D head: 4 convs per tower, anchors of 16 x stride
+    assert len(model.aux_2d_head.cls_convs) == 4
+    assert model.aux_2d_head.prior_generator.octave_base_scale == 16
     assert model.aux_2d_head.prior_generator.strides == [(4, 4), (8, 8),
                                                          (16, 16), (32, 32),
                                                          (64, 64)]
