@@ -39,20 +39,30 @@ def teacher_root(make_synthetic_tree) -> Path:
         'imitation', num_train=2, num_val=0, seed=11, image_scale=0.2)
 
 
+def _samples(root: Path, cfg: Config, flip: bool) -> list:
+    from mmdet3d.registry import DATASETS
+
+    init_default_scope('mmdet3d')
+    dataset_cfg = copy.deepcopy(cfg.train_dataloader.dataset)
+    for transform in dataset_cfg.pipeline:
+        if transform['type'] == 'MultiFrameRandomFlip':
+            transform['prob'] = 1.0 if flip else 0.0
+    dataset_cfg.update(data_root=str(root), serialize_data=False)
+    dataset = DATASETS.build(dataset_cfg)
+    return [dataset[i] for i in range(len(dataset))]
+
+
 @pytest.fixture(scope='session')
 def teacher_samples(teacher_root, teacher_cfg) -> list:
     """Both samples through the teacher config's train pipeline, without
     the random flip."""
-    from mmdet3d.registry import DATASETS
+    return _samples(teacher_root, teacher_cfg, flip=False)
 
-    init_default_scope('mmdet3d')
-    dataset_cfg = copy.deepcopy(teacher_cfg.train_dataloader.dataset)
-    for transform in dataset_cfg.pipeline:
-        if transform['type'] == 'MultiFrameRandomFlip':
-            transform['prob'] = 0.0
-    dataset_cfg.update(data_root=str(teacher_root), serialize_data=False)
-    dataset = DATASETS.build(dataset_cfg)
-    return [dataset[i] for i in range(len(dataset))]
+
+@pytest.fixture(scope='session')
+def flipped_teacher_samples(teacher_root, teacher_cfg) -> list:
+    """:func:`teacher_samples`, flipped."""
+    return _samples(teacher_root, teacher_cfg, flip=True)
 
 
 @pytest.fixture

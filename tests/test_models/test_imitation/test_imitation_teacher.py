@@ -69,6 +69,34 @@ def test_teacher_features_on_the_student_grid(trained_teacher, teacher_samples,
     assert active.sum() >= 0.99 * reachable.sum()
 
 
+def test_flip_mirrors_the_teacher_voxels(trained_teacher, teacher_samples,
+                                         flipped_teacher_samples, make_batch):
+    """The image flip mirrors lidar2cam, so the teacher's voxels of a
+    flipped sample are those of the plain one mirrored in y (the grid is
+    symmetric: index j -> ny - 1 - j), with the mean y negated."""
+    teacher, _ = trained_teacher
+    ny = teacher.middle_encoder.grid_shape[1]
+    voxelized = []
+    for samples in (teacher_samples, flipped_teacher_samples):
+        data = make_batch(teacher, samples)
+        voxels, num, coors = teacher.voxelize(data['inputs']['points'],
+                                              data['data_samples'])
+        means = teacher.voxel_encoder(voxels, num, coors)
+        voxelized.append({
+            tuple(c): m
+            for c, m in zip(coors.tolist(), means.tolist())
+        })
+    plain, flipped = voxelized
+    mirrored = {
+        (b, z, ny - 1 - y, x): (mx, -my, mz)
+        for (b, z, y, x), (mx, my, mz) in plain.items()
+    }
+    assert set(mirrored) == set(flipped)
+    for key, mean in mirrored.items():
+        # float32 means of the same points through two transforms
+        assert np.allclose(mean, flipped[key], rtol=0, atol=1e-4), key
+
+
 def test_teacher_predicts_camera_boxes(trained_teacher, teacher_samples,
                                        make_batch):
     teacher, _ = trained_teacher
@@ -116,6 +144,20 @@ def test_frozen_teacher_gives_the_trained_features(trained_teacher,
         assert not feats[name].requires_grad
         # same weights, inputs and kernels: bit-identical
         assert torch.equal(feats[name], expected[name]), name
+    # in float32 inside an autocast region too
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        autocast = frozen(data['inputs']['points'], data['data_samples'])
+    assert torch.equal(autocast['bev'], expected['bev'])
+    # the teacher's config file instead of its model config
+    from_file = MODELS.build(
+        dict(
+            type='FrozenLiDARTeacher',
+            teacher=str(CONFIGS / 'dfm-teacher' /
+                        'second-teacher-tiny_1xb2-24e_synthetic.py'),
+            checkpoint=str(teacher_checkpoint)))
+    assert torch.equal(
+        from_file(data['inputs']['points'], data['data_samples'])['volume'],
+        expected['volume'])
     # the initialization of a model holding it reloads the checkpoint
     with torch.no_grad():
         for param in frozen.parameters():
@@ -179,10 +221,17 @@ def test_teacher_and_imitation_step(trained_teacher, teacher_cfg,
                            adapters_before['pairs.bev.norm.scale'])
 
 
-def test_missing_checkpoint(teacher_cfg, tmp_path):
+def test_missing_checkpoint_or_config(teacher_cfg, tmp_path):
     path = tmp_path / 'nowhere.pth'
     with pytest.raises(FileNotFoundError, match=f'FrozenLiDARTeacher.*{path}'):
         _frozen(teacher_cfg, path)
+    config = tmp_path / 'teacher.py'
+    with pytest.raises(FileNotFoundError, match=f'teacher config.*{config}'):
+        MODELS.build(
+            dict(
+                type='FrozenLiDARTeacher',
+                teacher=str(config),
+                checkpoint=str(path)))
 
 
 def test_mismatching_checkpoints(trained_teacher, teacher_cfg, tmp_path):
