@@ -17,7 +17,7 @@ with ``A`` the adapter, ``s`` the teacher's channel scale
 the ranks, ``n_min`` 10 and ``w`` the pair's weight, as the release divides
 (its ``normalizer_clamp_value`` and batch size).
 """
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -179,7 +179,10 @@ class FeatureImitation(nn.Module):
         return losses
 
     def _checked(self, pair: ImitationPair, student_feats: dict,
-                 teacher_feats: dict, num_samples: int):
+                 teacher_feats: dict,
+                 num_samples: int) -> Tuple[Tensor, Tensor]:
+        """The pair's student and (detached) teacher features, checked to
+        be ``(B, C, [nz,] ny, nx)`` on the grid."""
         for owner, feats in (('student', student_feats), ('teacher',
                                                           teacher_feats)):
             if pair.name not in feats:
