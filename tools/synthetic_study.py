@@ -1,11 +1,13 @@
 """The synthetic study: the paper's ablation (mono / stereo / fused, Table 3
-and the appendix's fusion alternatives) and the pose table (exact, noisy,
-refined and pose-free ego-motion), trained and evaluated on one synthetic
-train/val split with the project's own tools, from one command.
+and the appendix's fusion alternatives), the pose table (exact, noisy,
+refined and pose-free ego-motion) and the LiDAR-imitation pair (the teacher,
+then the fused model without and with imitation), trained and evaluated on
+one synthetic train/val split with the project's own tools, from one
+command.
 
 Usage::
 
-    python tools/synthetic_study.py {ablation,pose,all} \
+    python tools/synthetic_study.py {ablation,pose,imitation,all} \
         [--work-dir work_dirs/synthetic_study] \
         [--data-root data/synthetic_kitti_study] [--jobs 2] [--threads 1] \
         [--max-iters 240] [--noise-rotation-deg 0.13] \
@@ -26,8 +28,11 @@ training):
 4. Print the tables (markdown) and write them to ``WORK_DIR/<study>.md``
    and the raw metrics to ``WORK_DIR/<study>.json``.
 
-The fused point-wise model is shared by both studies (it is the "exact
-pose" row of the pose table, and is evaluated again with the noisy poses).
+The fused point-wise model is shared by the studies (it is the "exact
+pose" row of the pose table, and is evaluated again with the noisy poses,
+and the "without imitation" row). The imitation study trains the LiDAR
+teacher (``configs/dfm-teacher/...-study.py``, its own fixed schedule,
+not changed by ``--max-iters``) before the student that imitates it.
 """
 import argparse
 import glob
@@ -45,6 +50,9 @@ from mmengine.config import Config
 REPO = osp.dirname(osp.dirname(osp.abspath(__file__)))
 CONFIG_DIR = osp.join(REPO, 'configs', 'dfm')
 STUDY = 'dfm_tiny_1xb2-240i_synthetic-study'
+#: the imitation study's LiDAR teacher (a config name with a folder is
+#: relative to configs/, one without to configs/dfm/)
+TEACHER = 'dfm-teacher/second-teacher-tiny_1xb2-720i_synthetic-study'
 
 # the study split (tools/make_synthetic_kitti.py arguments)
 RENDER_ARGS = dict(
@@ -63,6 +71,12 @@ ABLATION_ROWS = {
     'fused, point-wise': (STUDY, STUDY, 1),
     'fused, shared conv': (f'{STUDY}-shared', f'{STUDY}-shared', 1),
     'fused, group-wise': (f'{STUDY}-group-wise', f'{STUDY}-group-wise', 1),
+}
+
+IMITATION_ROWS = {
+    'LiDAR teacher (exact LiDAR input)': (TEACHER, TEACHER, 1),
+    'fused, without imitation': (STUDY, STUDY, 1),
+    'fused, with imitation': (f'{STUDY}-imitation', f'{STUDY}-imitation', 1),
 }
 
 
@@ -97,7 +111,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         description='Train and evaluate the DfM ablation and pose study on '
         'synthetic KITTI-format data',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument('study', choices=['ablation', 'pose', 'all'])
+    parser.add_argument(
+        'study', choices=['ablation', 'pose', 'imitation', 'all'])
     parser.add_argument('--work-dir', default='work_dirs/synthetic_study')
     parser.add_argument('--data-root', default='data/synthetic_kitti_study')
     parser.add_argument(
@@ -183,10 +198,17 @@ def render_data(args: argparse.Namespace) -> None:
         _wait({args.data_root: proc}, step)
 
 
+def config_file(config: str) -> str:
+    """The file of a study config name (see :data:`TEACHER`)."""
+    if '/' in config:
+        return osp.join(REPO, 'configs', config + '.py')
+    return osp.join(CONFIG_DIR, config + '.py')
+
+
 @lru_cache(maxsize=None)
 def load_config(config: str) -> Config:
     """A study config by name, parsed once (read-only here)."""
-    return Config.fromfile(osp.join(CONFIG_DIR, config + '.py'))
+    return Config.fromfile(config_file(config))
 
 
 def data_options(args: argparse.Namespace,
@@ -212,7 +234,10 @@ def data_options(args: argparse.Namespace,
                     f'{split}_evaluator.{i}.moving_flags_file='
                     f'{root}synthetic_kitti.json'
                 ]
-    if args.max_iters is not None:
+    if cfg.model.get('imitation'):
+        opts.append('model.imitation.teacher_checkpoint=' +
+                    checkpoint_path(args, TEACHER))
+    if args.max_iters is not None and config != TEACHER:
         opts += [
             f'train_cfg.max_iters={args.max_iters}',
             f'train_cfg.val_interval={args.max_iters}',
@@ -236,7 +261,10 @@ def data_options(args: argparse.Namespace,
 
 
 def checkpoint_path(args: argparse.Namespace, config: str) -> str:
-    iters = args.max_iters or load_config(config).train_cfg.max_iters
+    """The last checkpoint of a study config's training (the teacher keeps
+    its own schedule)."""
+    iters = (None if config == TEACHER else
+             args.max_iters) or load_config(config).train_cfg.max_iters
     return osp.join(args.work_dir, config, f'iter_{iters}.pth')
 
 
@@ -254,13 +282,13 @@ def train(args: argparse.Namespace, configs: Sequence[str]) -> None:
             config = todo.pop(0)
             cmd = [
                 sys.executable, 'tools/train.py',
-                osp.join(CONFIG_DIR, config + '.py'), '--work-dir',
+                config_file(config), '--work-dir',
                 osp.join(args.work_dir, config), '--cfg-options',
                 *data_options(args, config)
             ]
-            running[config] = _run(
-                cmd, osp.join(args.work_dir, f'{config}.train.log'),
-                args.threads)
+            log = osp.join(args.work_dir, f'{config}.train.log')
+            os.makedirs(osp.dirname(log), exist_ok=True)
+            running[config] = _run(cmd, log, args.threads)
         finished = {c: p for c, p in running.items() if p.poll() is not None}
         _wait(finished, 'training')
         for config in finished:
@@ -274,6 +302,7 @@ def eval_dir(args: argparse.Namespace, train_config: str, test_config: str,
     ``test_config`` goes (rows sharing both and the noise share it)."""
     name = train_config if train_config == test_config else \
         f'{train_config}__{test_config}'
+    name = name.replace('/', '__')
     if noise_scale != 1:
         name += f'__noise_x{noise_scale:g}'
     return osp.join(args.work_dir, 'eval', name)
@@ -290,8 +319,7 @@ def evaluate(args: argparse.Namespace, rows: Dict[str,
         checkpoint = checkpoint_path(args, train_config)
         cmd = [
             sys.executable, 'tools/test.py',
-            osp.join(CONFIG_DIR,
-                     test_config + '.py'), checkpoint, '--work-dir', out,
+            config_file(test_config), checkpoint, '--work-dir', out,
             '--cfg-options', *data_options(args, test_config, noise_scale)
         ]
         command_file = osp.join(out, 'command.json')
@@ -429,26 +457,43 @@ def report(args: argparse.Namespace, study: str, metrics: Dict[str, dict],
             'Mean stereo fusion weight (1 = matching, 0 = monocular):',
             fusion_table(metrics)
         ]
-    else:
+    elif study == 'pose':
         parts += [
             'Pose errors (mean over val frames) against the exact pose, '
             'moderate Car AP40 and depth errors:',
             pose_table(metrics), 'Depth errors:',
             depth_table(metrics)
         ]
+    else:
+        teacher_iters = load_config(TEACHER).train_cfg.max_iters
+        students = dict(list(metrics.items())[1:])
+        parts += [
+            f'The teacher: {teacher_iters} iterations of batch 2 on the '
+            'exact LiDAR points. Car AP40, IoU 0.7 (strict):',
+            detection_table(metrics), 'Car AP40, IoU 0.5 (loose):',
+            detection_table(metrics, iou='loose'), 'Moderate AP40 per class:',
+            class_table(metrics), 'Depth errors (the students):',
+            depth_table(students)
+        ]
     return '\n\n'.join(parts) + '\n'
 
 
 def main(argv: Optional[Sequence[str]] = None) -> None:
     args = parse_args(argv)
-    studies = ['ablation', 'pose'] if args.study == 'all' else [args.study]
+    studies = ['ablation', 'pose', 'imitation'] \
+        if args.study == 'all' else [args.study]
     start = time.time()
     render_data(args)
     rows = {
         'ablation': ABLATION_ROWS,
-        'pose': pose_rows(args.large_noise_scale)
+        'pose': pose_rows(args.large_noise_scale),
+        'imitation': IMITATION_ROWS
     }
-    train(args, [row[0] for s in studies for row in rows[s].values()])
+    configs = [row[0] for s in studies for row in rows[s].values()]
+    if TEACHER in configs:
+        # the student that imitates it loads its checkpoint when built
+        train(args, [TEACHER])
+    train(args, [c for c in configs if c != TEACHER])
     for study in studies:
         metrics = evaluate(args, rows[study])
         text = report(args, study, metrics, time.time() - start)

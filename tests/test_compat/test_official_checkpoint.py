@@ -409,10 +409,13 @@ def test_voxel_conv_reads_their_channel_order(official_cfg, model64, theirs):
         [[[20.0, 0, 40, 0], [0, 20, 10, 0], [0, 0, 1, 0], [0, 0, 0, 1]]],
         dtype=torch.float64)
     captured = []
-    hook = model.voxel_to_bev.register_forward_pre_hook(
+    # the voxels enter voxel_to_bev's first conv; _lift returns its reduced
+    # volume (the BEV features with the heights as channels)
+    hook = model.voxel_to_bev.conv.register_forward_pre_hook(
         lambda module, args: captured.append(args[0]))
     with torch.no_grad():
-        bev = model._lift(sem, logits, p_geo, cam2img, (4 * h, 4 * w))
+        bev = model.voxel_to_bev.volume_to_bev(
+            model._lift(sem, logits, p_geo, cam2img, (4 * h, 4 * w)))
         model._lift(sem, logits, torch.zeros_like(p_geo), cam2img,
                     (4 * h, 4 * w))
     hook.remove()

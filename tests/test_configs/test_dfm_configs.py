@@ -23,10 +23,24 @@ def test_configs_found():
     assert len(CONFIGS) >= 13
 
 
+def with_random_teacher(cfg: Config, tmp_path: Path) -> Config:
+    """A config with LiDAR imitation gets a checkpoint of its teacher with
+    random weights (the trained one is a training run's output)."""
+    if not cfg.model.get('imitation'):
+        return cfg
+    from mmengine.runner import save_checkpoint
+
+    teacher = MODELS.build(Config.fromfile(cfg.model.imitation.teacher).model)
+    path = tmp_path / 'teacher.pth'
+    save_checkpoint(dict(state_dict=teacher.state_dict()), str(path))
+    cfg.model.imitation.teacher_checkpoint = str(path)
+    return cfg
+
+
 @pytest.mark.parametrize('path', CONFIGS, ids=lambda p: p.stem)
-def test_config_builds(path):
+def test_config_builds(path, tmp_path):
     init_default_scope('mmdet3d')
-    cfg = Config.fromfile(str(path))
+    cfg = with_random_teacher(Config.fromfile(str(path)), tmp_path)
     model = MODELS.build(cfg.model)
     assert model.bbox_head is not None
     if 'train_dataloader' not in cfg:

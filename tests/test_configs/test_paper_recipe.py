@@ -18,6 +18,7 @@ KITTI = [
     'dfm_r34_1xb1-60e_kitti-3class-lean',
     'dfm_r34_1xb1-60e_kitti-3class-lean-cp-fp16',
 ]
+IMITATION = 'dfm_r34_8xb1-60e_kitti-3class-imitation'
 
 
 @pytest.mark.parametrize('name', KITTI)
@@ -42,3 +43,35 @@ def test_kitti_model_rows(name):
     assert model.depth_head.conv is None
     assert model.semantic_depth == 'fine_detached'
     assert model.depth_head.out_stride == 1
+
+
+def test_kitti_imitation_config():
+    """The paper's full recipe: the imitation of the KITTI teacher's BEV
+    (64 channels) and reduced volume (32 channels) features, channel-wise
+    scaled, inside the boxes, weight 1.0 each; the teacher on the student's
+    grid; the LiDAR points packed for it in training only."""
+    cfg = Config.fromfile(str(CONFIG_DIR / f'{IMITATION}.py'))
+    imitation = cfg.model.imitation
+    pairs = {pair['name']: pair for pair in imitation.pairs}
+    assert set(pairs) == {'bev', 'volume'}
+    assert (pairs['bev']['channels'], pairs['bev']['adapter']) == (64,
+                                                                   'conv2d')
+    assert (pairs['volume']['channels'],
+            pairs['volume']['adapter']) == (32, 'conv3d')
+    for pair in pairs.values():
+        # FeatureImitation's defaults: the release's
+        assert pair.get('normalize', 'cw_scale') == 'cw_scale'
+        assert pair.get('mode', 'inbox') == 'inbox'
+        assert pair.get('loss_weight', 1.0) == 1.0
+    teacher = Config.fromfile(imitation.teacher).model
+    assert teacher.point_cloud_range == cfg.model.voxel_lifting.\
+        point_cloud_range
+    assert teacher.voxel_size == cfg.model.voxel_lifting.voxel_size
+    packs = {
+        split: [
+            t for t in cfg[f'{split}_dataloader'].dataset.pipeline
+            if t['type'] == 'PackDfMInputs'
+        ][0]['keys']
+        for split in ('train', 'test')
+    }
+    assert 'points' in packs['train'] and 'points' not in packs['test']

@@ -10,6 +10,7 @@ import torch
 from mmengine.config import Config
 from mmengine.dataset import pseudo_collate
 from mmengine.registry import init_default_scope
+from mmengine.runner import save_checkpoint
 
 import dfm  # noqa: F401  (registers the DfM modules)
 
@@ -123,3 +124,13 @@ def trained_teacher(teacher_cfg, teacher_samples):
         optimizer.step()
     model.eval()
     return model, history
+
+
+@pytest.fixture(scope='session')
+def teacher_checkpoint(trained_teacher, tmp_path_factory) -> Path:
+    """The trained teacher's checkpoint (mmengine's format)."""
+    teacher, _ = trained_teacher
+    path = tmp_path_factory.mktemp('teacher') / 'teacher.pth'
+    save_checkpoint(
+        dict(meta=dict(epoch=1), state_dict=teacher.state_dict()), str(path))
+    return path

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from mmcv.transforms import Compose
 from mmdet3d.registry import METRICS, MODELS
 from mmdet3d.structures import CameraInstance3DBoxes
@@ -53,7 +54,13 @@ def test_teacher_features_on_the_student_grid(trained_teacher, teacher_samples,
     teacher, _ = trained_teacher
     data = make_batch(teacher, teacher_samples)
     feats = teacher.extract_feat(data['inputs'], data['data_samples'])
-    assert feats['volume'].shape == (2, 8, 10, 76, 72)
+    assert feats['encoder_volume'].shape == (2, 8, 10, 76, 72)
+    # heights averaged in pairs, as the tiny student's reduced volume
+    torch.testing.assert_close(
+        feats['volume'],
+        F.avg_pool3d(feats['encoder_volume'], (2, 1, 1)),
+        atol=0,
+        rtol=0)
     assert feats['bev'].shape == (2, 16, 76, 72)
     _, _, coors = teacher.voxelize(data['inputs']['points'],
                                    data['data_samples'])
@@ -62,7 +69,7 @@ def test_teacher_features_on_the_student_grid(trained_teacher, teacher_samples,
         # o in [v // 2, (v + 1) // 2]
         ranges = [slice(v // 2, (v + 1) // 2 + 1) for v in zyx]
         reachable[(b, *ranges)] = True
-    active = feats['volume'].ne(0).any(1).numpy()
+    active = feats['encoder_volume'].ne(0).any(1).numpy()
     assert active.any() and not (active & ~reachable).any()
     # almost every reachable voxel is active (one may be all-zero after
     # the ReLUs by chance)
@@ -106,15 +113,6 @@ def test_teacher_predicts_camera_boxes(trained_teacher, teacher_samples,
     pred = samples[0].pred_instances_3d
     assert isinstance(pred.bboxes_3d, CameraInstance3DBoxes)
     assert len(pred.scores_3d) == len(pred.labels_3d) == len(pred.bboxes_3d)
-
-
-@pytest.fixture(scope='module')
-def teacher_checkpoint(trained_teacher, tmp_path_factory):
-    teacher, _ = trained_teacher
-    path = tmp_path_factory.mktemp('teacher') / 'teacher.pth'
-    save_checkpoint(
-        dict(meta=dict(epoch=1), state_dict=teacher.state_dict()), str(path))
-    return path
 
 
 def _frozen(cfg, path) -> FrozenLiDARTeacher:
@@ -194,7 +192,7 @@ def test_teacher_and_imitation_step(trained_teacher, teacher_cfg,
     student = torch.nn.ParameterDict(
         dict(
             bev=torch.nn.Parameter(torch.randn(2, 16, 76, 72)),
-            volume=torch.nn.Parameter(torch.randn(2, 8, 10, 76, 72))))
+            volume=torch.nn.Parameter(torch.randn(2, 8, 5, 76, 72))))
     modules = torch.nn.ModuleList([frozen, imitation, student])
     modules.train()
     optimizer = torch.optim.SGD(modules.parameters(), lr=0.1)

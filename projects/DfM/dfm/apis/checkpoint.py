@@ -10,9 +10,15 @@ from mmdet3d.registry import MODELS
 from mmengine.logging import print_log
 from mmengine.runner.checkpoint import _load_checkpoint
 
+#: state-dict prefixes of training-only parts (``DfMDetector(imitation=...)``)
+#: that a checkpoint may hold for a model built without them
+TRAINING_ONLY_PREFIXES = ('teacher.', 'imitation.')
+
 
 def load_fitting_checkpoint(model: torch.nn.Module, path: str) -> dict:
-    """Load a checkpoint whose state dict must fit ``model`` exactly.
+    """Load a checkpoint whose state dict must fit ``model`` exactly (the
+    frozen teacher and imitation adapters of a student checkpoint, see
+    :data:`TRAINING_ONLY_PREFIXES`, are left out for a model without them).
 
     Args:
         model: the model built from the config.
@@ -43,6 +49,14 @@ def load_fitting_checkpoint(model: torch.nn.Module, path: str) -> dict:
         for k, v in state.items()
     }
     own = model.state_dict()
+    # a student trained with the LiDAR imitation carries its frozen teacher
+    # and adapters: not needed by a model built without them
+    state = {
+        k: v
+        for k, v in state.items()
+        if not k.startswith(TRAINING_ONLY_PREFIXES) or any(
+            o.startswith(k.split('.', 1)[0] + '.') for o in own)
+    }
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]
     mismatched = [

@@ -88,7 +88,7 @@ STAGES: Tuple[Stage, ...] = (
         inference=False),
     Stage('ego-motion head', ('pose_head', ), ()),
     Stage(
-        'LiDAR teacher + imitation', (),
+        'LiDAR teacher + imitation', ('teacher', 'imitation'),
         ('lidar_model', 'norm_imitation', 'conv_imitation'),
         inference=False),
 )

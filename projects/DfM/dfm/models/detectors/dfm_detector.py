@@ -23,11 +23,13 @@ from mmdet3d.structures.det3d_data_sample import SampleList
 from mmdet3d.utils import ConfigType, OptConfigType, OptMultiConfig
 from torch import Tensor
 
+from ...geometry.box_frames import cam_boxes_to_bev
 from ...geometry.depth_bins import DepthBins
-from ...structures import BatchGeometry
+from ...structures import BatchGeometry, camera_gt_instances
 from ..activation_checkpoint import maybe_checkpoint
 from .checks import check_anchor_ranges, check_multi_frame_inputs
-from .part_configs import build_aux_2d_head, fill_cfg, prepare_part_cfgs
+from .part_configs import (build_aux_2d_head, build_imitation, fill_cfg,
+                           prepare_part_cfgs)
 
 #: the ``semantic_depth`` choices of :class:`DfMDetector`
 SEMANTIC_DEPTHS = ('fine_detached', 'coarse')
@@ -64,6 +66,16 @@ class DfMDetector(Base3DDetector):
             coarse distribution (``D_c`` bins at the volume's stride), with
             gradient, as one ``(B, C, D_c, h, w)`` product volume. Defaults
             to ``'coarse'``.
+        imitation (dict, optional): LiDAR-teacher imitation (the paper's
+            appendix "Training Loss", LIGA-Stereo's): ``teacher`` (a
+            ``DfMLiDARTeacher`` config or a config file),
+            ``teacher_checkpoint`` (its trained checkpoint: loaded, frozen,
+            eval mode) and the
+            ``FeatureImitation`` fields (``pairs`` of ``'bev'``, the BEV
+            hourglass output, and/or ``'volume'``, the reduced voxel volume of
+            ``voxel_to_bev``). Training only: the losses
+            ``loss_imitation_<pair>`` need ``inputs['points']``; inference
+            never runs the teacher. Defaults to None (no imitation).
         with_cp (bool): Activation checkpointing of the heavy stages
             (backbone blocks, neck, each 3D path, fusion, fine depth loss,
             lifting + voxel convs, BEV hourglass): same gradients, less
@@ -89,6 +101,7 @@ class DfMDetector(Base3DDetector):
                  pose_head: OptConfigType = None,
                  aux_2d_head: OptConfigType = None,
                  semantic_depth: str = 'coarse',
+                 imitation: OptConfigType = None,
                  with_cp: bool = False,
                  train_cfg: OptConfigType = None,
                  test_cfg: OptConfigType = None,
@@ -159,6 +172,8 @@ class DfMDetector(Base3DDetector):
                 dict(bbox_head, train_cfg=train_cfg, test_cfg=test_cfg),
                 dict(in_channels=self.bev_backbone.out_channels), 'bbox_head'))
         self.aux_2d_head = build_aux_2d_head(aux_2d_head, self.neck)
+        self.teacher, self.imitation = build_imitation(imitation,
+                                                       self.voxel_lifting)
         self.pose_head = MODELS.build(
             pose_head) if pose_head is not None else None
         self.train_cfg = train_cfg
@@ -178,7 +193,9 @@ class DfMDetector(Base3DDetector):
             batch_data_samples (list[Det3DDataSample]): Per-sample metainfo.
 
         Returns:
-            dict: ``bev`` (B, C_bev, ny, nx), ``depth_logits``,
+            dict: ``bev`` (B, C_bev, ny, nx), ``volume`` (B, C_v, nz', ny,
+            nx) (the reduced voxel volume whose heights are the BEV
+            hourglass's input channels), ``depth_logits``,
             ``depth_prob`` and ``fusion_weight`` (B, D, h, w), ``p_mono`` /
             ``p_stereo`` (B, C_p, D, h, w), ``sem_pyramid``, ``frame_feats``
             (the current frame's, (B, 1, ...), for the next step of a
@@ -219,17 +236,18 @@ class DfMDetector(Base3DDetector):
         depth_prob = self.depth_head.coarse_distribution(depth_logits)
 
         p_geo = p_stereo if p_stereo is not None else p_mono
-        bev = self.bev_backbone(
-            maybe_checkpoint(
-                self._lift,
-                feats['sem'],
-                depth_logits,
-                p_geo,
-                geometry.cam2img[:, 0],
-                tuple(imgs.shape[-2:]),
-                enabled=self.with_cp))
+        volume = maybe_checkpoint(
+            self._lift,
+            feats['sem'],
+            depth_logits,
+            p_geo,
+            geometry.cam2img[:, 0],
+            tuple(imgs.shape[-2:]),
+            enabled=self.with_cp)
+        bev = self.bev_backbone(self.voxel_to_bev.volume_to_bev(volume))
         return dict(
             bev=bev,
+            volume=volume,
             depth_logits=depth_logits,
             depth_prob=depth_prob,
             fusion_weight=fusion_weight,
@@ -293,7 +311,8 @@ class DfMDetector(Base3DDetector):
     def _lift(self, sem: Tensor, depth_logits: Tensor, p_geo: Tensor,
               cam2img: Tensor, img_hw: Tuple[int, int]) -> Tensor:
         """The voxel features ``concat(sem x p, p_geo)`` (see
-        ``semantic_depth``) reduced to BEV features (B, C_v, ny, nx).
+        ``semantic_depth``) through ``voxel_to_bev``'s 3D layers: the
+        reduced volume (B, C_v, nz', ny, nx).
 
         Args:
             sem: ``(B, C_s, h, w)`` semantic features.
@@ -324,7 +343,7 @@ class DfMDetector(Base3DDetector):
                 lifting(p_geo, cam2img, img_hw=img_hw)
             ],
                                dim=1)
-        return self.voxel_to_bev(voxels)
+        return self.voxel_to_bev(voxels, keep_heights=True)
 
     def loss(self, batch_inputs_dict: dict, batch_data_samples: SampleList,
              **kwargs) -> dict:
@@ -342,7 +361,27 @@ class DfMDetector(Base3DDetector):
             losses.update({f'{k}_2d': v for k, v in losses_2d.items()})
         if self.pose_head is not None:
             losses.update(self._pose_losses(batch_inputs_dict['imgs'], feats))
+        if self.imitation is not None:
+            losses.update(
+                self._imitation_losses(batch_inputs_dict, batch_data_samples,
+                                       feats))
         return losses
+
+    def _imitation_losses(self, batch_inputs_dict: dict,
+                          batch_data_samples: SampleList,
+                          feats: dict) -> Dict[str, Tensor]:
+        """``loss_imitation_<pair>``: the student's ``bev`` / ``volume``
+        against the frozen LiDAR teacher's, inside the ground-truth boxes."""
+        points = batch_inputs_dict.get('points')
+        if points is None:
+            raise ValueError(
+                "DfMDetector: the imitation loss needs inputs['points'] (add "
+                "'points' to the keys of PackDfMInputs in the train pipeline)")
+        boxes, _ = camera_gt_instances(batch_data_samples)
+        gt_bev = [cam_boxes_to_bev(b.to(feats['bev'].device)) for b in boxes]
+        return self.imitation(
+            dict(bev=feats['bev'], volume=feats['volume']),
+            self.teacher(points, batch_data_samples), gt_bev)
 
     def _pose_losses(self, imgs: Tensor, feats: dict) -> Dict[str, Tensor]:
         """Losses of the pose head, with the current frame's predicted depth

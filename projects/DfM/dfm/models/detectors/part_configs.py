@@ -2,7 +2,7 @@
 settings: one depth discretization (``DepthBins``), the fusion mode (which
 aggregation paths exist), activation checkpointing, and the channel counts
 one part feeds the next."""
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 from mmdet3d.registry import MODELS
@@ -109,3 +109,52 @@ def build_aux_2d_head(cfg: Optional[dict],
                          'the projected 3D boxes), got '
                          f'{type(head).__name__}')
     return head
+
+
+def build_imitation(
+        cfg: Optional[dict],
+        voxel_lifting: nn.Module) -> Tuple[Optional[nn.Module], ...]:
+    """The frozen LiDAR teacher and the imitation loss (None, None without a
+    config).
+
+    Args:
+        cfg (dict, optional): ``DfMDetector``'s ``imitation``: ``teacher``,
+            ``teacher_checkpoint`` and the ``FeatureImitation`` fields.
+        voxel_lifting (nn.Module): The student's ``StereoVolumeToVoxel``,
+            whose grid the teacher must share.
+
+    Returns:
+        tuple: ``(FrozenLiDARTeacher, FeatureImitation)`` or ``(None,
+        None)``.
+
+    Raises:
+        ValueError: ``teacher`` or ``teacher_checkpoint`` is missing, or the
+            teacher's voxel grid is not the student's.
+    """
+    if cfg is None:
+        return None, None
+    cfg = dict(cfg)
+    missing = [k for k in ('teacher', 'teacher_checkpoint') if not cfg.get(k)]
+    if missing:
+        raise ValueError(f'DfMDetector: imitation needs {missing} (the '
+                         'teacher config and its trained checkpoint)')
+    teacher = MODELS.build(
+        dict(
+            type='FrozenLiDARTeacher',
+            teacher=cfg.pop('teacher'),
+            checkpoint=cfg.pop('teacher_checkpoint')))
+    grid = (tuple(teacher.teacher.point_cloud_range),
+            tuple(teacher.teacher.voxel_size))
+    student = (tuple(voxel_lifting.point_cloud_range),
+               tuple(voxel_lifting.voxel_size))
+    if not np.allclose(np.r_[grid[0], grid[1]], np.r_[student[0], student[1]]):
+        raise ValueError(
+            'DfMDetector: the imitation teacher\'s grid (point_cloud_range, '
+            f'voxel_size) {grid} must be the student\'s {student}')
+    imitation = MODELS.build(
+        dict(
+            cfg,
+            type='FeatureImitation',
+            point_cloud_range=student[0],
+            voxel_size=student[1]))
+    return teacher, imitation

@@ -182,21 +182,32 @@ class FeatureImitation(nn.Module):
                  teacher_feats: dict,
                  num_samples: int) -> Tuple[Tensor, Tensor]:
         """The pair's student and (detached) teacher features, checked to
-        be ``(B, C, [nz,] ny, nx)`` on the grid."""
+        be ``(B, C, [nz',] ny, nx)`` on the BEV grid, one shape for both (a
+        volume may have fewer heights than the voxel grid: the reduced
+        volume of ``VoxelToBEV``)."""
         for owner, feats in (('student', student_feats), ('teacher',
                                                           teacher_feats)):
             if pair.name not in feats:
                 raise ValueError(f'FeatureImitation: the {owner} features '
                                  f'lack {pair.name!r} (got {sorted(feats)})')
         student, teacher = student_feats[pair.name], teacher_feats[pair.name]
-        grid = self.grid_shape[-pair.spatial_dims:]
-        expected = (num_samples, pair.adapter.in_channels) + grid
+        expected = (num_samples, pair.adapter.in_channels) + \
+            self.grid_shape[1:]
+        dims = 'nz\', ' * (pair.spatial_dims - 2)
         for owner, feat in (('student', student), ('teacher', teacher)):
-            if tuple(feat.shape) != expected:
+            if (feat.dim() != 2 + pair.spatial_dims
+                    or tuple(feat.shape[:2]) != expected[:2]
+                    or tuple(feat.shape[-2:]) != expected[2:]):
                 raise ValueError(
                     f'FeatureImitation: {owner} {pair.name!r} features must '
-                    f'be {expected} (B, C, {"nz, " * (pair.spatial_dims - 2)}'
-                    f'ny, nx), got {tuple(feat.shape)}')
+                    f'be (B, C, {dims}ny, nx) = ({expected[0]}, '
+                    f'{expected[1]}, {dims}{expected[2]}, {expected[3]}), got '
+                    f'{tuple(feat.shape)}')
+        if student.shape != teacher.shape:
+            raise ValueError(
+                f'FeatureImitation: student {pair.name!r} features '
+                f'{tuple(student.shape)} and teacher features '
+                f'{tuple(teacher.shape)} must have one shape')
         return student, teacher.detach()
 
     def _pair_loss(self, pair: ImitationPair, student: Tensor, teacher: Tensor,

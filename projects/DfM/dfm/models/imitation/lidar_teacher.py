@@ -120,6 +120,7 @@ class DfMLiDARTeacher(Base3DDetector):
         super().__init__(
             data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.point_cloud_range = tuple(float(v) for v in point_cloud_range)
+        self.voxel_size = tuple(float(v) for v in voxel_size)
         self.grid_shape = voxel_grid_shape(point_cloud_range, voxel_size)
         voxel_layer = dict(voxel_layer)
         if 'voxel_size' not in voxel_layer:
@@ -206,9 +207,12 @@ class DfMLiDARTeacher(Base3DDetector):
                 in the metainfo.
 
         Returns:
-            dict: ``volume`` ``(B, C_v, nz, ny, nx)`` (the 3D encoder's
-            output, zero away from the points) and ``bev``
-            ``(B, C_bev, ny, nx)`` (the hourglass output).
+            dict: ``encoder_volume`` ``(B, C_v, nz, ny, nx)`` (the 3D
+            encoder's output, zero away from the points), ``volume`` ``(B,
+            C_v, nz / height_pool, ny, nx)`` (its heights averaged: the
+            volume whose heights become the BEV channels, as the student's
+            ``VoxelToBEV.reduced_volume``) and ``bev`` ``(B, C_bev, ny, nx)``
+            (the hourglass output).
         """
         points = batch_inputs_dict.get('points')
         if not isinstance(points, (list, tuple)):
@@ -221,7 +225,7 @@ class DfMLiDARTeacher(Base3DDetector):
         pooled = F.avg_pool3d(volume, (self.height_pool, 1, 1)) \
             if self.height_pool > 1 else volume
         bev = self.bev_backbone(pooled.flatten(1, 2))
-        return dict(volume=volume, bev=bev)
+        return dict(encoder_volume=volume, volume=pooled, bev=bev)
 
     def loss(self, batch_inputs_dict: dict, batch_data_samples: SampleList,
              **kwargs) -> dict:

@@ -67,23 +67,44 @@ class VoxelToBEV(nn.Module):
                 norm_cfg=norm_cfg)
         self.out_channels = mid_channels * (num_height // height_stride)
 
-    def forward(self, voxels: Tensor) -> Tensor:
+    def forward(self, voxels: Tensor, keep_heights: bool = False) -> Tensor:
         """
+        Args:
+            voxels: ``(B, C, nz, ny, nx)``.
+            keep_heights: return the :meth:`reduced_volume` instead of the
+                BEV features.
+
+        Returns:
+            ``(B, C' * nz / height_stride, ny, nx)`` BEV features: the
+            :meth:`reduced_volume` with its heights as channels (channel
+            ``c * nz' + z``, :meth:`volume_to_bev`); with ``keep_heights``
+            that volume ``(B, C', nz / height_stride, ny, nx)``.
+        """
+        volume = self.reduced_volume(voxels)
+        return volume if keep_heights else self.volume_to_bev(volume)
+
+    def reduced_volume(self, voxels: Tensor) -> Tensor:
+        """The voxel features whose heights become the BEV channels.
+
         Args:
             voxels: ``(B, C, nz, ny, nx)``.
 
         Returns:
-            ``(B, C' * nz / height_stride, ny, nx)`` BEV features.
+            ``(B, C', nz / height_stride, ny, nx)`` (the volume the LiDAR
+            imitation compares with the teacher's).
         """
         with conv3d_precision(voxels.device):
             x = self.conv(at_least_float32(voxels))
             if self.height_reduction == 'conv':
-                x = self.down(x)
-            else:
-                kernel = (self.height_stride, 1, 1)
-                x = F.avg_pool3d(x, kernel, stride=kernel)
-        batch, channels, height, ny, nx = x.shape
-        return x.reshape(batch, channels * height, ny, nx)
+                return self.down(x)
+            kernel = (self.height_stride, 1, 1)
+            return F.avg_pool3d(x, kernel, stride=kernel)
+
+    @staticmethod
+    def volume_to_bev(volume: Tensor) -> Tensor:
+        """``(B, C', nz', ny, nx)`` -> ``(B, C' * nz', ny, nx)``."""
+        batch, channels, height, ny, nx = volume.shape
+        return volume.reshape(batch, channels * height, ny, nx)
 
 
 @MODELS.register_module()
