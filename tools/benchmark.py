@@ -86,6 +86,7 @@ import argparse
 import copy
 import json
 import os
+import os.path as osp
 import pickle
 import resource
 import shutil
@@ -124,7 +125,17 @@ TRAIN_VARIANTS = {
     'cp': dict(with_cp=True, bf16=False),
     'bf16': dict(with_cp=False, bf16=True),
     'cp+bf16': dict(with_cp=True, bf16=True),
+    'imitation': dict(with_cp=False, bf16=False, imitation=True),
 }
+#: the LiDAR teacher of the ``imitation`` variant: the KITTI teacher with
+#: random weights, its sparse encoder (CUDA only in mmcv 2.1) replaced on the
+#: CPU by the dense one with the same function, on 0.1 m input voxels and
+#: one stride less in y and x (the config's 0.05 m would need ~11 GB of
+#: dense activations)
+TEACHER_CONFIG = (
+    REPO / 'configs' / 'dfm-teacher' /
+    'second-teacher_8xb6-80e_kitti-3class.py')
+CPU_TEACHER_VOXEL = [0.1, 0.1, 0.1]
 #: The paper's optimizer, for configs without a schedule (model only)
 PAPER_OPTIM_WRAPPER = dict(
     type='OptimWrapper',
@@ -362,6 +373,27 @@ def _train_results(shape, num_prev: int) -> dict:
     return results
 
 
+def _lidar_points(num_points: int = 20000) -> dict:
+    """``points`` (LiDAR frame: x forward, y left, z up; uniform in the
+    BEV range, on a ground at -1.73 m and on the 6 car boxes' height band)
+    and the matching ``lidar2cam`` (a pure axis rotation) for the teacher."""
+    from mmdet3d.structures import LiDARPoints
+
+    rng = np.random.default_rng(2)
+    xyz = np.stack([
+        rng.uniform(2.0, 59.6, num_points),
+        rng.uniform(-30.4, 30.4, num_points),
+        rng.choice([-1.73, -1.0, -0.3], num_points)
+    ], 1)
+    points = np.concatenate([xyz, rng.random((num_points, 1))], 1)
+    lidar2cam = np.array(
+        [[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]],
+        dtype=np.float64)
+    return dict(
+        points=LiDARPoints(points.astype(np.float32), points_dim=4),
+        lidar2cam=lidar2cam)
+
+
 def _padded(shape) -> tuple:
     """``shape`` rounded up to multiples of 32 (the backbone's stride)."""
     return tuple(-(-int(v) // 32) * 32 for v in shape)
@@ -377,7 +409,52 @@ def _batch(results: dict, keys: List[str]):
     return pseudo_collate([Compose(transforms)(results)])
 
 
-def _build_model(config: str, device: torch.device, with_cp: bool = False):
+def _random_teacher(device: torch.device, work_dir: str,
+                    student: dict) -> dict:
+    """``DfMDetector``'s ``imitation`` with the teacher of
+    :data:`TEACHER_CONFIG` on the student's grid (``student``: the model
+    config; random weights, saved under ``work_dir``)."""
+    from mmdet3d.registry import MODELS
+    from mmengine.config import Config
+    from mmengine.registry import init_default_scope
+    from mmengine.runner import save_checkpoint
+
+    init_default_scope('mmdet3d')
+    teacher = Config.fromfile(str(TEACHER_CONFIG)).model
+    voxel_size = list(student.voxel_lifting.voxel_size)
+    teacher.update(
+        voxel_size=voxel_size,
+        height_pool=student.voxel_to_bev.height_stride,
+        bev_backbone=student.bev_backbone,
+        bbox_head=student.bbox_head)
+    if device.type == 'cpu':
+        teacher.middle_encoder.type = 'DfMDenseVoxelEncoder'
+        teacher.voxel_layer.voxel_size = CPU_TEACHER_VOXEL
+        # from 0.1 m input voxels: stride 2 once (0.2 m) or twice (0.4 m)
+        # in z, y and x
+        twice = voxel_size[0] > 2 * CPU_TEACHER_VOXEL[0] + 1e-6
+        teacher.middle_encoder.encoder_strides = (1, 2, 2 if twice else 1)
+    path = osp.join(work_dir, 'teacher.pth')
+    save_checkpoint(dict(state_dict=MODELS.build(teacher).state_dict()), path)
+    return dict(
+        teacher=teacher,
+        teacher_checkpoint=path,
+        pairs=[
+            dict(
+                name='bev',
+                channels=student.bev_backbone.channels,
+                adapter='conv2d'),
+            dict(
+                name='volume',
+                channels=student.voxel_to_bev.mid_channels,
+                adapter='conv3d')
+        ])
+
+
+def _build_model(config: str,
+                 device: torch.device,
+                 with_cp: bool = False,
+                 imitation: Optional[dict] = None):
     from mmdet3d.registry import MODELS
     from mmengine.config import Config
     from mmengine.registry import init_default_scope
@@ -385,6 +462,8 @@ def _build_model(config: str, device: torch.device, with_cp: bool = False):
     init_default_scope('mmdet3d')
     cfg = Config.fromfile(config)
     cfg.model.with_cp = with_cp
+    if imitation is not None:
+        cfg.model.imitation = imitation
     # random weights are enough to benchmark: no ImageNet download
     cfg.model.backbone.init_cfg = None
     torch.manual_seed(0)
@@ -588,20 +667,30 @@ def model_size_worker(spec: dict) -> dict:
 
 
 def train_worker(spec: dict) -> dict:
+    from mmengine.config import Config
     from mmengine.optim import build_optim_wrapper
 
     device = torch.device(spec['device'])
-    cfg, model = _build_model(spec['config'], device, spec['with_cp'])
+    with tempfile.TemporaryDirectory() as work_dir:
+        imitation = _random_teacher(
+            device, work_dir,
+            Config.fromfile(
+                spec['config']).model) if spec.get('imitation') else None
+        cfg, model = _build_model(spec['config'], device, spec['with_cp'],
+                                  imitation)
     model.train()
     optim_cfg = copy.deepcopy(cfg.get('optim_wrapper', PAPER_OPTIM_WRAPPER))
     if spec['bf16']:
         optim_cfg.update(type='AutocastOptimWrapper', dtype='bfloat16')
     optim_wrapper = build_optim_wrapper(model, optim_cfg)
     keys = ['img', 'gt_bboxes_3d', 'gt_labels_3d', 'depth_map', 'fg_mask']
+    results = _train_results(_padded(spec['shape']), spec['num_prev'])
+    if spec.get('imitation'):
+        keys.append('points')
+        results.update(_lidar_points())
     # the depth map is a post-augmentation key: the sample is made at the
     # padded size
-    batch = _batch(
-        _train_results(_padded(spec['shape']), spec['num_prev']), keys)
+    batch = _batch(results, keys)
     profiler = StageProfiler(model, device)
     phases: Dict[str, float] = {}
 
