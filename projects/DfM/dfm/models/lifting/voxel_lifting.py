@@ -85,6 +85,23 @@ def voxel_centers_cam(point_cloud_range: Sequence[float],
     return bev @ bev2cam.T
 
 
+def _project_centers(centers_cam: Tensor, cam2img: Tensor,
+                     depth_range: Tuple[float, float]) -> Tuple[Tensor, ...]:
+    """The voxel centres ``(nz, ny, nx, 3)`` projected by ``cam2img`` ``(B,
+    4, 4)`` in float64: image pixels ``uv`` ``(B, P, 2)``, depths ``(B,
+    P)`` and the depths normalized to ``[-1, 1]`` over ``depth_range``."""
+    if cam2img.dim() != 3 or cam2img.shape[-2:] != (4, 4):
+        raise ValueError('cam2img: expected (B, 4, 4), got '
+                         f'{tuple(cam2img.shape)}')
+    d_min, d_max = depth_range
+    if not 0 < d_min < d_max:
+        raise ValueError(f'depth_range must satisfy 0 < min < max, got '
+                         f'{depth_range}')
+    points = centers_cam.reshape(1, -1, 3).to(cam2img)  # (1, P, 3)
+    uv, depth = project_points(points.double(), cam2img.double())  # (B, P, .)
+    return uv, depth, 2 * (depth - d_min) / (d_max - d_min) - 1
+
+
 def stereo_to_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
                          feat_hw: Tuple[int, int], stride: int,
                          depth_range: Tuple[float, float]) -> Tensor:
@@ -104,21 +121,11 @@ def stereo_to_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
         5D ``F.grid_sample(align_corners=True)`` on a ``(B, C, D, h, w)``
         volume; voxels behind the camera get an outside value (read zeros).
     """
-    if cam2img.dim() != 3 or cam2img.shape[-2:] != (4, 4):
-        raise ValueError('cam2img: expected (B, 4, 4), got '
-                         f'{tuple(cam2img.shape)}')
-    d_min, d_max = depth_range
-    if not 0 < d_min < d_max:
-        raise ValueError(f'depth_range must satisfy 0 < min < max, got '
-                         f'{depth_range}')
-    grid_shape = centers_cam.shape[:3]
-    points = centers_cam.reshape(1, -1, 3).to(cam2img)  # (1, P, 3)
-    uv, depth = project_points(points.double(), cam2img.double())  # (B, P, .)
+    uv, depth, d_grid = _project_centers(centers_cam, cam2img, depth_range)
     uv_grid = pixels_to_grid(uv / stride, feat_hw)  # (B, P, 2)
-    d_grid = 2 * (depth - d_min) / (d_max - d_min) - 1  # (B, P)
     grid = torch.cat([uv_grid, d_grid[..., None]], dim=-1)
     grid = torch.where((depth > 0)[..., None], grid, grid.new_tensor(_OUTSIDE))
-    return grid.reshape(cam2img.shape[0], *grid_shape, 3)
+    return grid.reshape(cam2img.shape[0], *centers_cam.shape[:3], 3)
 
 
 def padded_image_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
@@ -145,24 +152,14 @@ def padded_image_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
     Returns:
         ``(B, nz, ny, nx, 3)`` normalized ``(x, y, z)`` coordinates, float64.
     """
-    if cam2img.dim() != 3 or cam2img.shape[-2:] != (4, 4):
-        raise ValueError('cam2img: expected (B, 4, 4), got '
-                         f'{tuple(cam2img.shape)}')
     height, width = check_hw(img_hw, 'img_hw', 2)
-    d_min, d_max = depth_range
-    if not 0 < d_min < d_max:
-        raise ValueError(f'depth_range must satisfy 0 < min < max, got '
-                         f'{depth_range}')
-    grid_shape = centers_cam.shape[:3]
-    points = centers_cam.reshape(1, -1, 3).to(cam2img)  # (1, P, 3)
-    uv, depth = project_points(points.double(), cam2img.double())  # (B, P, .)
-    d_grid = 2 * (depth - d_min) / (d_max - d_min) - 1  # (B, P)
+    uv, _, d_grid = _project_centers(centers_cam, cam2img, depth_range)
     grid = torch.cat([pixels_to_grid(uv, (height, width)), d_grid[..., None]],
                      dim=-1)
     valid = ((uv[..., 0] >= 0) & (uv[..., 0] <= width) & (uv[..., 1] >= 0)
              & (uv[..., 1] <= height) & (d_grid >= -1) & (d_grid <= 1))
     grid = torch.where(valid[..., None], grid, grid.new_tensor(_OUTSIDE))
-    return grid.reshape(cam2img.shape[0], *grid_shape, 3)
+    return grid.reshape(cam2img.shape[0], *centers_cam.shape[:3], 3)
 
 
 @MODELS.register_module()
