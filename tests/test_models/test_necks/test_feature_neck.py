@@ -410,11 +410,12 @@ def test_atss_head_on_semantic_pyramid():
     with DefaultScope.overwrite_default_scope('mmdet3d'):
         head = MODELS.build(ATSS_HEAD)
     head.init_weights()
-    # one square anchor per position, 32..512 px, centred on stride * j
+    # one square anchor per position, 64..1024 px (the authors' 16 x
+    # stride), centred on stride * j
     priors = head.prior_generator.grid_priors([(2, 2)] * 5, device='cpu')
     for stride, level in zip((4, 8, 16, 32, 64), priors):
         sizes = level[:, 2:] - level[:, :2]
-        assert torch.all(sizes == 8 * stride)
+        assert torch.all(sizes == 16 * stride)
         centres = (level[:, :2] + level[:, 2:]) / 2
         assert centres.tolist() == [[0, 0], [stride, 0], [0, stride],
                                     [stride, stride]]
