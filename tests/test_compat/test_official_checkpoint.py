@@ -18,14 +18,21 @@ from mmdet3d.registry import MODELS
 from mmdet3d.structures import Det3DDataSample
 from mmengine.config import Config
 
+# yapf: disable
 from dfm.compat import (official_state_dict_shapes,
                         synthesize_official_state_dict)
-from dfm.compat.official_checkpoint import (
-    OFFICIAL_ANCHORS, OFFICIAL_CLASSES, OFFICIAL_ROTATIONS, RENAME_RULES,
-    build_official_model, check_official_anchors, check_official_state_dict,
-    class_permutation, config_classes, convert_official_state_dict,
-    load_converted_state_dict, load_official_checkpoint, official_key_targets)
+from dfm.compat.official_checkpoint import (OFFICIAL_ANCHORS, OFFICIAL_CLASSES,
+                                            OFFICIAL_ROTATIONS, RENAME_RULES,
+                                            build_official_model,
+                                            check_official_anchors,
+                                            check_official_state_dict,
+                                            class_permutation, config_classes,
+                                            convert_official_state_dict,
+                                            load_converted_state_dict,
+                                            load_official_checkpoint,
+                                            official_key_targets)
 
+# yapf: enable
 CONFIGS = Path(__file__).resolve().parents[2] / 'configs' / 'dfm'
 OFFICIAL_CONFIG = CONFIGS / 'dfm_r34_8xb1-60e_kitti-3class-official-weights.py'
 #: GroupNorm's epsilon (torch's default, which mmcv's GN layers keep)
