@@ -420,10 +420,11 @@ def test_voxel_conv_reads_their_channel_order(official_cfg, model64, theirs):
     # volume (the BEV features with the heights as channels)
     hook = model.voxel_to_bev.conv.register_forward_pre_hook(
         lambda module, args: captured.append(args[0]))
+    prob = logits.softmax(dim=1)
     with torch.no_grad():
         bev = model.voxel_to_bev.volume_to_bev(
-            model._lift(sem, logits, p_geo, cam2img, (4 * h, 4 * w)))
-        model._lift(sem, logits, torch.zeros_like(p_geo), cam2img,
+            model._lift(sem, logits, prob, p_geo, cam2img, (4 * h, 4 * w)))
+        model._lift(sem, logits, prob, torch.zeros_like(p_geo), cam2img,
                     (4 * h, 4 * w))
     hook.remove()
     voxels, without_geo = captured

@@ -536,7 +536,9 @@ def test_semantic_lifting_depth_gradient(tiny_cfg, semantic_depth):
     cam2img = torch.eye(4, dtype=torch.float32)[None]
     cam2img[0, 0, 0] = cam2img[0, 1, 1] = 100.0
     cam2img[0, 0, 2], cam2img[0, 1, 2] = 128.0, 30.0
-    bev = model._lift(sem, logits, p_geo, cam2img, img_hw)
+    bev = model._lift(sem, logits,
+                      model.depth_head.coarse_distribution(logits), p_geo,
+                      cam2img, img_hw)
     bev.square().sum().backward()
     assert sem.grad.abs().sum() > 0 and p_geo.grad.abs().sum() > 0
     if semantic_depth == 'fine_detached':

@@ -455,3 +455,28 @@ def test_padded_image_needs_the_padded_size_of_the_map():
         lifting.sample_map(geo[:, :, 0], cam2img, stride=1, img_hw=_PAD_HW)
     with pytest.raises(ValueError, match='normalize'):
         StereoVolumeToVoxel(normalize='image')
+
+
+@pytest.mark.parametrize('normalize', ['feature', 'padded_image'])
+def test_shared_projection_and_grid(normalize):
+    """One :meth:`project` per batch serves every :meth:`grid`, and a grid
+    handed to ``forward`` / ``sample_map`` gives what they compute
+    themselves (float64, exactly); a grid of another voxel grid is refused.
+    """
+    lifting = StereoVolumeToVoxel((2.0, -8.0, -2.0, 40.0, 8.0, 2.0),
+                                  (1.0, 1.0, 1.0), (2.0, 40.0), 4, normalize)
+    cam2img = torch.from_numpy(_scaled_p2(0.1))[None]
+    img_hw = (36, 124)
+    volume = torch.randn(1, 2, 5, 9, 31, dtype=torch.float64)
+    feat = torch.randn(1, 3, 9, 31, dtype=torch.float64)
+    projection = lifting.project(cam2img)
+    grid = lifting.grid(cam2img, (9, 31), 4, img_hw, projection)
+    assert torch.equal(grid, lifting.grid(cam2img, (9, 31), 4, img_hw))
+    assert torch.equal(
+        lifting(volume, cam2img, img_hw=img_hw, grid=grid),
+        lifting(volume, cam2img, img_hw=img_hw))
+    assert torch.equal(
+        lifting.sample_map(feat, cam2img, img_hw=img_hw, grid=grid),
+        lifting.sample_map(feat, cam2img, img_hw=img_hw))
+    with pytest.raises(ValueError, match='grid: expected'):
+        lifting(volume, cam2img, img_hw=img_hw, grid=grid[:, :2])

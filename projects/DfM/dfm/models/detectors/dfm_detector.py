@@ -240,6 +240,7 @@ class DfMDetector(Base3DDetector):
             self._lift,
             feats['sem'],
             depth_logits,
+            depth_prob,
             p_geo,
             geometry.cam2img[:, 0],
             tuple(imgs.shape[-2:]),
@@ -308,8 +309,9 @@ class DfMDetector(Base3DDetector):
             feats[key] = torch.cat([feats[key], cached[key]], dim=1)
         return feats
 
-    def _lift(self, sem: Tensor, depth_logits: Tensor, p_geo: Tensor,
-              cam2img: Tensor, img_hw: Tuple[int, int]) -> Tensor:
+    def _lift(self, sem: Tensor, depth_logits: Tensor, depth_prob: Tensor,
+              p_geo: Tensor, cam2img: Tensor, img_hw: Tuple[int,
+                                                            int]) -> Tensor:
         """The voxel features ``concat(sem x p, p_geo)`` (see
         ``semantic_depth``) through ``voxel_to_bev``'s 3D layers: the
         reduced volume (B, C_v, nz', ny, nx).
@@ -317,32 +319,38 @@ class DfMDetector(Base3DDetector):
         Args:
             sem: ``(B, C_s, h, w)`` semantic features.
             depth_logits: ``(B, D_c, h, w)`` coarse logits.
+            depth_prob: ``(B, D_c, h, w)`` their coarse distribution.
             p_geo: ``(B, C_p, D_c, h, w)`` geometry volume.
             cam2img: ``(B, 4, 4)`` current-frame projections.
             img_hw: padded input size.
         """
         lifting = self.voxel_lifting
         if self.semantic_depth == 'coarse':
-            prob = self.depth_head.coarse_distribution(depth_logits)
             voxels = lifting(
-                torch.cat([sem.unsqueeze(2) * prob.unsqueeze(1), p_geo],
+                torch.cat([sem.unsqueeze(2) * depth_prob.unsqueeze(1), p_geo],
                           dim=1),
                 cam2img,
                 img_hw=img_hw)
-        else:
-            with torch.no_grad():
-                fine = self.depth_head.fine_distribution(depth_logits, img_hw)
-                prob = lifting(
-                    fine.unsqueeze(1),
-                    cam2img,
-                    stride=self.depth_head.out_stride,
-                    img_hw=img_hw)
-            sem_voxels = lifting.sample_map(sem, cam2img, img_hw=img_hw)
-            voxels = torch.cat([
-                sem_voxels * prob.to(sem_voxels.dtype),
-                lifting(p_geo, cam2img, img_hw=img_hw)
-            ],
-                               dim=1)
+            return self.voxel_to_bev(voxels, keep_heights=True)
+        # the voxel centres projected once; the semantic map and the
+        # geometry volume share their stride-4 grid
+        projection = lifting.project(cam2img)
+        grid = lifting.grid(cam2img, tuple(sem.shape[-2:]), lifting.stride,
+                            img_hw, projection)
+        with torch.no_grad():
+            fine = self.depth_head.fine_distribution(depth_logits, img_hw)
+            out_stride = self.depth_head.out_stride
+            prob = lifting(
+                fine.unsqueeze(1),
+                cam2img,
+                grid=lifting.grid(cam2img, tuple(fine.shape[-2:]), out_stride,
+                                  img_hw, projection))
+        sem_voxels = lifting.sample_map(sem, cam2img, grid=grid)
+        voxels = torch.cat([
+            sem_voxels * prob.to(sem_voxels.dtype),
+            lifting(p_geo, cam2img, grid=grid)
+        ],
+                           dim=1)
         return self.voxel_to_bev(voxels, keep_heights=True)
 
     def loss(self, batch_inputs_dict: dict, batch_data_samples: SampleList,

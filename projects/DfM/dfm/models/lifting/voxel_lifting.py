@@ -121,11 +121,19 @@ def stereo_to_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
         5D ``F.grid_sample(align_corners=True)`` on a ``(B, C, D, h, w)``
         volume; voxels behind the camera get an outside value (read zeros).
     """
-    uv, depth, d_grid = _project_centers(centers_cam, cam2img, depth_range)
+    return _feature_grid(
+        _project_centers(centers_cam, cam2img, depth_range), feat_hw,
+        stride).reshape(cam2img.shape[0], *centers_cam.shape[:3], 3)
+
+
+def _feature_grid(projection: Tuple[Tensor, ...], feat_hw: Tuple[int, int],
+                  stride: int) -> Tensor:
+    """:func:`stereo_to_voxel_grid` ``(B, P, 3)`` from the
+    :func:`_project_centers` of the voxel centres."""
+    uv, depth, d_grid = projection
     uv_grid = pixels_to_grid(uv / stride, feat_hw)  # (B, P, 2)
     grid = torch.cat([uv_grid, d_grid[..., None]], dim=-1)
-    grid = torch.where((depth > 0)[..., None], grid, grid.new_tensor(_OUTSIDE))
-    return grid.reshape(cam2img.shape[0], *centers_cam.shape[:3], 3)
+    return torch.where((depth > 0)[..., None], grid, grid.new_tensor(_OUTSIDE))
 
 
 def padded_image_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
@@ -152,14 +160,22 @@ def padded_image_voxel_grid(centers_cam: Tensor, cam2img: Tensor,
     Returns:
         ``(B, nz, ny, nx, 3)`` normalized ``(x, y, z)`` coordinates, float64.
     """
+    return _padded_image_grid(
+        _project_centers(centers_cam, cam2img, depth_range),
+        img_hw).reshape(cam2img.shape[0], *centers_cam.shape[:3], 3)
+
+
+def _padded_image_grid(projection: Tuple[Tensor, ...],
+                       img_hw: Tuple[int, int]) -> Tensor:
+    """:func:`padded_image_voxel_grid` ``(B, P, 3)`` from the
+    :func:`_project_centers` of the voxel centres."""
     height, width = check_hw(img_hw, 'img_hw', 2)
-    uv, _, d_grid = _project_centers(centers_cam, cam2img, depth_range)
+    uv, _, d_grid = projection
     grid = torch.cat([pixels_to_grid(uv, (height, width)), d_grid[..., None]],
                      dim=-1)
     valid = ((uv[..., 0] >= 0) & (uv[..., 0] <= width) & (uv[..., 1] >= 0)
              & (uv[..., 1] <= height) & (d_grid >= -1) & (d_grid <= 1))
-    grid = torch.where(valid[..., None], grid, grid.new_tensor(_OUTSIDE))
-    return grid.reshape(cam2img.shape[0], *centers_cam.shape[:3], 3)
+    return torch.where(valid[..., None], grid, grid.new_tensor(_OUTSIDE))
 
 
 @MODELS.register_module()
@@ -204,31 +220,57 @@ class StereoVolumeToVoxel(nn.Module):
             voxel_centers_cam(point_cloud_range, voxel_size).float(),
             persistent=False)
 
+    def project(self, cam2img: Tensor) -> Tuple[Tensor, ...]:
+        """The voxel centres projected by ``cam2img`` ``(B, 4, 4)``, once for
+        every :meth:`grid` of one batch: image pixels ``(B, P, 2)``, depths
+        ``(B, P)`` and normalized depths ``(B, P)``, float64."""
+        return _project_centers(self.centers_cam, cam2img, self.depth_range)
+
     def grid(self,
              cam2img: Tensor,
              feat_hw: Tuple[int, int],
              stride: int,
-             img_hw: Optional[Tuple[int, int]] = None) -> Tensor:
+             img_hw: Optional[Tuple[int, int]] = None,
+             projection: Optional[Tuple[Tensor, ...]] = None) -> Tensor:
         """Sampling coordinates of this grid's voxel centres in a map of
         ``feat_hw`` pixels at ``stride``: ``(B, nz, ny, nx, 3)``
         (:func:`stereo_to_voxel_grid` or, with ``normalize='padded_image'``,
         :func:`padded_image_voxel_grid` of the padded input size ``img_hw``,
         which the map must be a stride-``stride`` map of:
-        ``feat_hw = ceil(img_hw / stride)``).
+        ``feat_hw = ceil(img_hw / stride)``). ``projection``: this batch's
+        :meth:`project`, computed here when not given.
         """
+        if self.normalize == 'padded_image':
+            if img_hw is None:
+                raise ValueError(
+                    'StereoVolumeToVoxel(normalize=\'padded_image\') needs '
+                    'img_hw, the padded input (H, W)')
+            expected = tuple(-(-int(n) // stride) for n in img_hw)
+            if tuple(feat_hw) != expected:
+                raise ValueError(f'a stride-{stride} map of the padded input '
+                                 f'{tuple(img_hw)} must be {expected}, got '
+                                 f'{tuple(feat_hw)}')
+        if projection is None:
+            projection = self.project(cam2img)
         if self.normalize == 'feature':
-            return stereo_to_voxel_grid(self.centers_cam, cam2img, feat_hw,
-                                        stride, self.depth_range)
-        if img_hw is None:
-            raise ValueError('StereoVolumeToVoxel(normalize=\'padded_image\')'
-                             ' needs img_hw, the padded input (H, W)')
-        expected = tuple(-(-int(n) // stride) for n in img_hw)
-        if tuple(feat_hw) != expected:
-            raise ValueError(f'a stride-{stride} map of the padded input '
-                             f'{tuple(img_hw)} must be {expected}, got '
-                             f'{tuple(feat_hw)}')
-        return padded_image_voxel_grid(self.centers_cam, cam2img, img_hw,
-                                       self.depth_range)
+            grid = _feature_grid(projection, feat_hw, stride)
+        else:
+            grid = _padded_image_grid(projection, img_hw)
+        return grid.reshape(cam2img.shape[0], *self.grid_shape, 3)
+
+    def _grid_for(self, tensor: Tensor, cam2img: Tensor, stride: Optional[int],
+                  img_hw: Optional[Tuple[int, int]],
+                  grid: Optional[Tensor]) -> Tensor:
+        """``grid`` checked against the batch and this voxel grid, or the
+        :meth:`grid` of ``tensor``'s map size."""
+        if grid is None:
+            return self.grid(cam2img, tuple(tensor.shape[-2:]),
+                             self.stride if stride is None else stride, img_hw)
+        expected = (cam2img.shape[0], *self.grid_shape, 3)
+        if tuple(grid.shape) != expected:
+            raise ValueError(f'grid: expected {expected} (B, nz, ny, nx, 3), '
+                             f'got {tuple(grid.shape)}')
+        return grid
 
     def _check_batch(self, tensor: Tensor, dim: int, cam2img: Tensor,
                      name: str) -> None:
@@ -242,7 +284,8 @@ class StereoVolumeToVoxel(nn.Module):
                 volume: Tensor,
                 cam2img: Tensor,
                 stride: Optional[int] = None,
-                img_hw: Optional[Tuple[int, int]] = None) -> Tensor:
+                img_hw: Optional[Tuple[int, int]] = None,
+                grid: Optional[Tensor] = None) -> Tensor:
         """
         Args:
             volume: ``(B, C, D, h, w)`` stereo-space features; ``D`` uniform
@@ -252,13 +295,14 @@ class StereoVolumeToVoxel(nn.Module):
             img_hw: ``(H, W)`` of the padded input image; needed by
                 ``normalize='padded_image'`` (``'feature'`` reads only the
                 volume's size and stride).
+            grid: this volume's :meth:`grid`, when the caller has it (e.g.
+                shared by maps of one size); computed here otherwise.
 
         Returns:
             ``(B, C, nz, ny, nx)`` voxel features (zeros outside the frustum).
         """
         self._check_batch(volume, 5, cam2img, 'volume')
-        grid = self.grid(cam2img, tuple(volume.shape[-2:]),
-                         self.stride if stride is None else stride, img_hw)
+        grid = self._grid_for(volume, cam2img, stride, img_hw, grid)
         # the sampling positions stay float32 under mixed precision
         dtype = _sample_dtype(volume)
         with autocast_disabled(volume.device):
@@ -273,7 +317,8 @@ class StereoVolumeToVoxel(nn.Module):
                    feat: Tensor,
                    cam2img: Tensor,
                    stride: Optional[int] = None,
-                   img_hw: Optional[Tuple[int, int]] = None) -> Tensor:
+                   img_hw: Optional[Tuple[int, int]] = None,
+                   grid: Optional[Tensor] = None) -> Tensor:
         """A 2D map read at each voxel centre's pixel (bilinear; zeros
         outside the image and behind the camera, and with
         ``normalize='padded_image'`` also outside ``depth_range``), i.e. the
@@ -284,13 +329,13 @@ class StereoVolumeToVoxel(nn.Module):
             cam2img: ``(B, 4, 4)`` current-frame projections (augmented).
             stride: image pixels per feature pixel (default: ``stride``).
             img_hw: ``(H, W)`` of the padded input image (as ``forward``).
+            grid: the map's :meth:`grid` (as ``forward``).
 
         Returns:
             ``(B, C, nz, ny, nx)``.
         """
         self._check_batch(feat, 4, cam2img, 'feat')
-        grid = self.grid(cam2img, tuple(feat.shape[-2:]),
-                         self.stride if stride is None else stride, img_hw)
+        grid = self._grid_for(feat, cam2img, stride, img_hw, grid)
         nz, ny, nx = self.grid_shape
         dtype = _sample_dtype(feat)
         with autocast_disabled(feat.device):
