@@ -51,11 +51,11 @@ def load_fitting_checkpoint(model: torch.nn.Module, path: str) -> dict:
     own = model.state_dict()
     # a student trained with the LiDAR imitation carries its frozen teacher
     # and adapters: not needed by a model built without them
+    own_parts = {k.split('.', 1)[0] for k in own}
     state = {
         k: v
-        for k, v in state.items()
-        if not k.startswith(TRAINING_ONLY_PREFIXES) or any(
-            o.startswith(k.split('.', 1)[0] + '.') for o in own)
+        for k, v in state.items() if not k.startswith(TRAINING_ONLY_PREFIXES)
+        or k.split('.', 1)[0] in own_parts
     }
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]

@@ -268,8 +268,8 @@ class DfMDetector(Base3DDetector):
         """The neck output the cost volume samples in the preceding frames:
         ``'geo_full'`` (stride 1) when the cost volume matches at full
         resolution, else ``'geo'`` (the volume's stride)."""
-        if (self.cost_volume is not None and
-                self.cost_volume.source_stride == 1 < self.depth_bins.stride):
+        if (self.cost_volume is not None
+                and self.cost_volume.source_stride < self.cost_volume.stride):
             return 'geo_full'
         return 'geo'
 
