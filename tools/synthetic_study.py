@@ -45,6 +45,7 @@ import time
 from functools import lru_cache
 from typing import Dict, List, Optional, Sequence
 
+import numpy as np
 from mmengine.config import Config
 
 REPO = osp.dirname(osp.dirname(osp.abspath(__file__)))
@@ -101,6 +102,24 @@ def pose_rows(large_noise_scale: float) -> Dict[str, tuple]:
     return rows
 
 
+def claims_rows(large_noise_scale: float) -> Dict[str, tuple]:
+    """The rows that test the paper's claims (issue #15's seeded study):
+    the three depth pathways, the pose refinement on the large pose error
+    and the pose-free model."""
+    scale = f'{large_noise_scale:g}'
+    rows = {
+        name: ABLATION_ROWS[name]
+        for name in ('mono only', 'stereo only', 'fused, point-wise')
+    }
+    rows[f'noisy pose x{scale}'] = (STUDY, f'{STUDY}-noisy-pose',
+                                    large_noise_scale)
+    rows[f'noisy pose x{scale}, refined'] = (f'{STUDY}-refine',
+                                             f'{STUDY}-refine',
+                                             large_noise_scale)
+    rows['pose-free'] = (f'{STUDY}-pose-free', f'{STUDY}-pose-free', 1)
+    return rows
+
+
 KITTI = 'Kitti metric/pred_instances_3d/KITTI/'
 DIFFICULTIES = ('easy', 'moderate', 'hard')
 DEPTH_COLUMNS = ('median_err', 'err>0.2m', 'err>0.4m', 'err>0.8m', 'err>1.6m')
@@ -112,7 +131,7 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         'synthetic KITTI-format data',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument(
-        'study', choices=['ablation', 'pose', 'imitation', 'all'])
+        'study', choices=['ablation', 'pose', 'imitation', 'claims', 'all'])
     parser.add_argument('--work-dir', default='work_dirs/synthetic_study')
     parser.add_argument('--data-root', default='data/synthetic_kitti_study')
     parser.add_argument(
@@ -146,6 +165,15 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         help='the pose table also evaluates the noisy rows with this many '
         'times the pose error (1: not)')
     parser.add_argument(
+        '--seeds',
+        type=int,
+        nargs='+',
+        default=None,
+        help='train and evaluate every row once per seed (randomness.seed: '
+        'weights, frame selection, augmentation) into WORK_DIR/seed<k>/; the '
+        'tables give mean +- std over the seeds (default: the configs\' '
+        'seed 0, in WORK_DIR)')
+    parser.add_argument(
         '--retrain',
         action='store_true',
         help='train again even where a checkpoint exists')
@@ -156,7 +184,23 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         parser.error('--max-iters must be >= 6')
     if not args.large_noise_scale > 0:
         parser.error('--large-noise-scale must be > 0')
+    if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
+        parser.error(f'--seeds must differ, got {args.seeds}')
+    args.seed = None
     return args
+
+
+def seed_runs(args: argparse.Namespace) -> List[argparse.Namespace]:
+    """One namespace per seed (its own ``work_dir`` and ``seed``), or
+    ``[args]`` without ``--seeds``."""
+    if args.seeds is None:
+        return [args]
+    return [
+        argparse.Namespace(**dict(
+            vars(args),
+            work_dir=osp.join(args.work_dir, f'seed{seed}'),
+            seed=seed)) for seed in args.seeds
+    ]
 
 
 def _run(cmd: List[str], log_file: str, threads: int) -> subprocess.Popen:
@@ -237,6 +281,8 @@ def data_options(args: argparse.Namespace,
     if cfg.model.get('imitation'):
         opts.append('model.imitation.teacher_checkpoint=' +
                     checkpoint_path(args, TEACHER))
+    if args.seed is not None:
+        opts.append(f'randomness.seed={args.seed}')
     if args.max_iters is not None and config != TEACHER:
         opts += [
             f'train_cfg.max_iters={args.max_iters}',
@@ -268,31 +314,33 @@ def checkpoint_path(args: argparse.Namespace, config: str) -> str:
     return osp.join(args.work_dir, config, f'iter_{iters}.pth')
 
 
-def train(args: argparse.Namespace, configs: Sequence[str]) -> None:
-    """Step 2: ``tools/train.py`` for every config without a checkpoint,
-    ``--jobs`` at once."""
-    todo = [
-        c for c in dict.fromkeys(configs)
-        if args.retrain or not osp.exists(checkpoint_path(args, c))
-    ]
-    os.makedirs(args.work_dir, exist_ok=True)
+def train(runs: Sequence[argparse.Namespace], configs: Sequence[str]) -> None:
+    """Step 2: ``tools/train.py`` for every config of every run (seed)
+    without a checkpoint, ``--jobs`` at once. The trainings skip their own
+    validation: step 3 evaluates every row."""
+    args = runs[0]
+    todo = [(run, c) for run in runs for c in dict.fromkeys(configs)
+            if args.retrain or not osp.exists(checkpoint_path(run, c))]
     running: Dict[str, subprocess.Popen] = {}
     while todo or running:
         while todo and len(running) < args.jobs:
-            config = todo.pop(0)
+            run, config = todo.pop(0)
+            os.makedirs(run.work_dir, exist_ok=True)
+            iters = (None if config == TEACHER else run.max_iters) or \
+                load_config(config).train_cfg.max_iters
             cmd = [
                 sys.executable, 'tools/train.py',
                 config_file(config), '--work-dir',
-                osp.join(args.work_dir, config), '--cfg-options',
-                *data_options(args, config)
+                osp.join(run.work_dir, config), '--cfg-options',
+                *data_options(run, config), f'train_cfg.val_begin={iters + 1}'
             ]
-            log = osp.join(args.work_dir, f'{config}.train.log')
+            log = osp.join(run.work_dir, f'{config}.train.log')
             os.makedirs(osp.dirname(log), exist_ok=True)
-            running[config] = _run(cmd, log, args.threads)
+            running[log] = _run(cmd, log, args.threads)
         finished = {c: p for c, p in running.items() if p.poll() is not None}
         _wait(finished, 'training')
-        for config in finished:
-            del running[config]
+        for log in finished:
+            del running[log]
         time.sleep(5)
 
 
@@ -345,7 +393,104 @@ def _read_json(path: str):
 def _fmt(value, digits: int = 2) -> str:
     if value is None:
         return '-'
+    if isinstance(value, tuple):
+        mean, std = value
+        return f'{mean:.{digits}f} ± {std:.{digits}f}'
     return f'{value:.{digits}f}'
+
+
+def aggregate(per_seed: Sequence[Dict[str, dict]]) -> Dict[str, dict]:
+    """Rows' metrics over seeds: each numeric metric as ``(mean, std)``
+    (population std, numpy's default; ``nan`` values are left out, a
+    metric nan in every seed stays nan), or the single seed's metrics
+    unchanged."""
+    if len(per_seed) == 1:
+        return per_seed[0]
+    out = {}
+    for row, first in per_seed[0].items():
+        out[row] = {}
+        for key, value in first.items():
+            if not isinstance(value, (int, float)):
+                continue
+            values = np.array([m[row].get(key, np.nan) for m in per_seed],
+                              dtype=np.float64)
+            values = values[~np.isnan(values)]
+            out[row][key] = (float(values.mean()),
+                             float(values.std())) if values.size else (np.nan,
+                                                                       np.nan)
+    return out
+
+
+def _mean(value) -> Optional[float]:
+    return value[0] if isinstance(value, tuple) else value
+
+
+def _std(value) -> float:
+    return value[1] if isinstance(value, tuple) else 0.0
+
+
+def claims_checks(metrics: Dict[str, dict], large_noise_scale: float) -> str:
+    """The issue's targets for the seeded study, each with its measured
+    value and whether it is met (on the means; the ablation's margin is
+    against the larger seed std)."""
+    scale = f'{large_noise_scale:g}'
+    car = f'{KITTI}Car_3D_AP40_moderate_loose'
+    fused, mono, stereo = (
+        metrics[r] for r in ('fused, point-wise', 'mono only', 'stereo only'))
+    lines = []
+    for other_name, other in (('mono only', mono), ('stereo only', stereo)):
+        margin = _mean(fused[car]) - _mean(other[car])
+        spread = max(_std(fused[car]), _std(other[car]))
+        lines.append([
+            f'fused > {other_name} in Car 3D M (IoU 0.5) by more than the '
+            'seed std', f'{margin:+.2f} vs std {spread:.2f}',
+            'met' if margin > spread else 'not met'
+        ])
+    fw = 'fusion_weight/'
+    static, moving = fused.get(f'{fw}static_cam_mean'), fused.get(
+        f'{fw}moving_cam_mean')
+    if static is not None and moving is not None:
+        gap = _mean(moving) - _mean(static)
+        lines.append([
+            'stereo weight: static cameras >= 0.1 below moving cameras',
+            f'{gap:.3f}', 'met' if gap >= 0.1 else 'not met'
+        ])
+        obj_gap = _mean(fused[f'{fw}static_obj_mean']) - _mean(
+            fused[f'{fw}moving_obj_mean'])
+        lines.append([
+            'stereo weight: moving objects below static objects',
+            f'{obj_gap:.3f}', 'met' if obj_gap > 0 else 'not met'
+        ])
+    free = metrics['pose-free']
+    ratio = _mean(free.get('pose/trans_err_ratio'))
+    rot = _mean(free.get('pose/rot_err_mean'))
+    if ratio is not None and rot is not None:
+        lines.append([
+            'pose-free: translation error <= 10 % of the motion',
+            f'{100 * ratio:.1f} %', 'met' if ratio <= 0.1 else 'not met'
+        ])
+        lines.append([
+            'pose-free: rotation error <= 0.5 deg', f'{rot:.3f} deg',
+            'met' if rot <= 0.5 else 'not met'
+        ])
+    ap_ratio = _mean(free[car]) / max(_mean(fused[car]), 1e-9)
+    lines.append([
+        "pose-free: Car 3D M (IoU 0.5) >= 0.8x the exact pose's",
+        f'{ap_ratio:.2f}x', 'met' if ap_ratio >= 0.8 else 'not met'
+    ])
+    refined = metrics[f'noisy pose x{scale}, refined']
+    used = _mean(refined.get('pose/trans_err_mean'))
+    given = _mean(refined.get('pose/given_trans_err_mean'))
+    used_rot = _mean(refined.get('pose/rot_err_mean'))
+    given_rot = _mean(refined.get('pose/given_rot_err_mean'))
+    if None not in (used, given, used_rot, given_rot):
+        lines.append([
+            f'refine (x{scale} pose error): refined error <= 0.5x the given',
+            f't {used / given:.2f}x, R {used_rot / given_rot:.2f}x',
+            'met' if max(used / given, used_rot /
+                         given_rot) <= 0.5 else 'not met'
+        ])
+    return _table(['target', 'measured (mean over seeds)', ''], lines)
 
 
 def _table(header: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
@@ -438,12 +583,32 @@ def pose_table(metrics: Dict[str, dict]) -> str:
 def report(args: argparse.Namespace, study: str, metrics: Dict[str, dict],
            seconds: float) -> str:
     iters = args.max_iters or load_config(STUDY).train_cfg.max_iters
+    seeds = 'seed 0' if args.seeds is None else \
+        f'mean ± std over seeds {", ".join(map(str, args.seeds))}'
     head = (f'## {study} (synthetic split {args.data_root}: '
             f'{RENDER_ARGS["num_train"]} train / {RENDER_ARGS["num_val"]} '
-            f'val samples; {iters} iterations of batch 2 per model; '
+            f'val samples; {iters} iterations of batch 2 per model; {seeds}; '
             f'{seconds / 60:.1f} min for this command)\n')
     parts = [head]
-    if study == 'ablation':
+    if study == 'claims':
+        parts += [
+            'Targets:',
+            claims_checks(metrics, args.large_noise_scale),
+            'Car AP40, IoU 0.5 (loose):',
+            detection_table(metrics,
+                            iou='loose'), 'Car AP40, IoU 0.7 (strict):',
+            detection_table(metrics),
+            'Moderate AP40 per class (strict: 0.7 / 0.5 / 0.5 for Car / '
+            'Ped / Cyc; loose: 0.5 / 0.25 / 0.25):',
+            class_table(metrics),
+            'Depth errors (median in m; % of pixels with error > t):',
+            depth_table(metrics),
+            'Mean stereo fusion weight (1 = matching, 0 = monocular):',
+            fusion_table(metrics),
+            'Pose errors (mean over val frames) against the exact pose:',
+            pose_table(metrics)
+        ]
+    elif study == 'ablation':
         parts += [
             'Car AP40, IoU 0.7 (strict):',
             detection_table(metrics), 'Car AP40, IoU 0.5 (loose):',
@@ -487,15 +652,18 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     rows = {
         'ablation': ABLATION_ROWS,
         'pose': pose_rows(args.large_noise_scale),
-        'imitation': IMITATION_ROWS
+        'imitation': IMITATION_ROWS,
+        'claims': claims_rows(args.large_noise_scale)
     }
     configs = [row[0] for s in studies for row in rows[s].values()]
+    runs = seed_runs(args)
     if TEACHER in configs:
         # the student that imitates it loads its checkpoint when built
-        train(args, [TEACHER])
-    train(args, [c for c in configs if c != TEACHER])
+        train(runs, [TEACHER])
+    train(runs, [c for c in configs if c != TEACHER])
+    os.makedirs(args.work_dir, exist_ok=True)
     for study in studies:
-        metrics = evaluate(args, rows[study])
+        metrics = aggregate([evaluate(run, rows[study]) for run in runs])
         text = report(args, study, metrics, time.time() - start)
         with open(osp.join(args.work_dir, f'{study}.md'), 'w') as f:
             f.write(text)

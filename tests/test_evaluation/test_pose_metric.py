@@ -57,6 +57,13 @@ def test_known_translation_and_rotation_errors():
     assert out['pose/rot_err_mean'] == pytest.approx(5 / 3, abs=1e-5)
     assert out['pose/rot_err_median'] == pytest.approx(0.0, abs=1e-5)
     assert not any(k.startswith('pose/given') for k in out)
+    # the motion's size: |t| and angle of GT (twice) and GT2
+    norms = [np.linalg.norm(GT[:3, 3])] * 2 + [np.linalg.norm(GT2[:3, 3])]
+    angle2 = np.degrees(Rotation.from_matrix(GT2[:3, :3]).magnitude())
+    assert out['pose/motion_trans_mean'] == pytest.approx(np.mean(norms))
+    assert out['pose/motion_rot_mean'] == pytest.approx(
+        (2 * 2.0 + angle2) / 3, abs=1e-6)
+    assert out['pose/trans_err_ratio'] == pytest.approx(0.1 / np.mean(norms))
 
 
 def test_exact_target_and_given_errors():

@@ -81,6 +81,10 @@ class DfMPoseMetric(BaseMetric):
       of the rotations projected onto SO(3) in float64, see
       ``pose_errors``),
     - ``num_frames``,
+    - ``motion_trans_mean`` (m) and ``motion_rot_mean`` (deg): the mean size
+      of the target motion (translation norm, rotation angle) over the same
+      frames, and ``trans_err_ratio``: ``trans_err_mean / motion_trans_mean``
+      (the translation error relative to the motion),
     - ``given_trans_err_{mean,median}``, ``given_rot_err_{mean,median}``,
       ``given_num_frames``: the same errors of the given (noisy) metainfo
       ``cur2prev`` against ``cur2prev_exact``, over the evaluated frames of
@@ -134,7 +138,11 @@ class DfMPoseMetric(BaseMetric):
             check_rigid(
                 target,
                 f'{_NAME}: ' + ('cur2prev_exact' if has_exact else 'cur2prev'))
-            result = dict(pred=pose_errors(pred, target), given=None)
+            result = dict(
+                pred=pose_errors(pred, target),
+                given=None,
+                motion=pose_errors(
+                    np.broadcast_to(np.eye(4), target.shape), target))
             if has_exact:
                 check_rigid(given, f'{_NAME}: cur2prev')
                 result['given'] = pose_errors(given, target)
@@ -162,6 +170,12 @@ class DfMPoseMetric(BaseMetric):
     def compute_metrics(self, results: List[dict]) -> Dict[str, float]:
         """Means and medians over all stored frames."""
         metrics = self._summary([r['pred'] for r in results], 'pred')
+        motion = self._summary([r['motion'] for r in results], 'motion')
+        metrics['motion_trans_mean'] = motion['motion_trans_err_mean']
+        metrics['motion_rot_mean'] = motion['motion_rot_err_mean']
+        metrics['trans_err_ratio'] = metrics['trans_err_mean'] / \
+            metrics['motion_trans_mean'] if metrics['motion_trans_mean'] > 0 \
+            else float('nan')
         given = [r['given'] for r in results if r['given'] is not None]
         if given:
             metrics.update(self._summary(given, 'given'))

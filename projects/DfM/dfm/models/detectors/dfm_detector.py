@@ -27,6 +27,7 @@ from ...geometry.box_frames import cam_boxes_to_bev
 from ...geometry.depth_bins import DepthBins
 from ...structures import BatchGeometry, camera_gt_instances
 from ..activation_checkpoint import maybe_checkpoint
+from ..memory_format import channels_last_3d_convs
 from .checks import check_anchor_ranges, check_multi_frame_inputs
 from .part_configs import (build_aux_2d_head, build_imitation, fill_cfg,
                            prepare_part_cfgs)
@@ -80,6 +81,11 @@ class DfMDetector(Base3DDetector):
             (backbone blocks, neck, each 3D path, fusion, fine depth loss,
             lifting + voxel convs, BEV hourglass): same gradients, less
             memory, about one more forward. Defaults to False.
+        conv3d_channels_last (bool): Store the 3D convolutions' weights
+            channels-last (:mod:`dfm.models.memory_format`), so that the
+            volumes run channels-last through them: same values up to
+            float32 summation order, a faster training step on the CPU.
+            Defaults to True.
         train_cfg (dict, optional): Training config of ``bbox_head``.
         test_cfg (dict, optional): Test config of ``bbox_head`` (NMS).
         data_preprocessor (dict, optional): e.g. ``Det3DDataPreprocessor``.
@@ -103,6 +109,7 @@ class DfMDetector(Base3DDetector):
                  semantic_depth: str = 'coarse',
                  imitation: OptConfigType = None,
                  with_cp: bool = False,
+                 conv3d_channels_last: bool = True,
                  train_cfg: OptConfigType = None,
                  test_cfg: OptConfigType = None,
                  data_preprocessor: OptConfigType = None,
@@ -180,6 +187,19 @@ class DfMDetector(Base3DDetector):
         self.test_cfg = test_cfg
         check_anchor_ranges(self.bbox_head.prior_generator.ranges,
                             self.voxel_lifting.point_cloud_range)
+        self.conv3d_channels_last = conv3d_channels_last
+        if conv3d_channels_last:
+            channels_last_3d_convs(self)
+
+    def init_weights(self) -> None:
+        """mmengine's initialization, run on the 3D convolutions in the
+        default layout (random initializers fill memory in order): the
+        initialized weights do not depend on ``conv3d_channels_last``."""
+        if self.conv3d_channels_last:
+            channels_last_3d_convs(self, channels_last=False)
+        super().init_weights()
+        if self.conv3d_channels_last:
+            channels_last_3d_convs(self)
 
     def extract_feat(self, batch_inputs_dict: dict,
                      batch_data_samples: SampleList) -> Dict[str, object]:
