@@ -1,13 +1,18 @@
 VENV ?= .venv
 PYTHON := $(VENV)/bin/python
 
-.PHONY: install test lint format quickstart clean
+.PHONY: install test lint format demo quickstart clean
 
 install:
 	bash scripts/install.sh
 
 test:
 	$(PYTHON) -m pytest tests
+
+# demo: the released model (checkpoints/) on a freshly rendered synthetic
+# split of an unseen seed: tools/test.py metrics and tools/demo.py pictures
+demo:
+	PYTHON=$(PYTHON) bash scripts/demo.sh
 
 lint:
 	$(PYTHON) -m flake8 projects tools tests configs

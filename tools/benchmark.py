@@ -40,7 +40,11 @@ Every measurement runs in a fresh subprocess, so its peak memory is its own.
   step-time and peak-memory ratio to ``fp32`` of the same config measured
   in the same invocation): ``fp32``, ``cp`` (activation checkpointing,
   ``model.with_cp=True``), ``bf16`` (``AutocastOptimWrapper``: bfloat16
-  autocast, float32 islands) and ``cp+bf16``.
+  autocast, float32 islands), ``cp+bf16``, ``imitation`` (with a random
+  LiDAR teacher) and ``contiguous-3d`` (the 3D convolutions in the default
+  memory layout instead of channels-last, ``model.conv3d_channels_last=
+  False``). The tiny CPU configs ``study`` and ``release`` are measured at
+  their input size with ``--shape 160 621``.
 - Memory: on CPU the peak resident set size (``VmHWM``, reset through
   ``/proc/self/clear_refs`` at the start of each stage / run; where that is
   not possible, ``ru_maxrss``, the process's peak so far); on CUDA
@@ -106,6 +110,11 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIGS = {
     'paper': REPO / 'configs' / 'dfm' / 'dfm_r34_8xb1-60e_kitti-3class.py',
     'lean': REPO / 'configs' / 'dfm' / 'dfm_r34_1xb1-60e_kitti-3class-lean.py',
+    # the tiny CPU configs of the synthetic study and the released model
+    # (benchmark them at their input size: --shape 160 621)
+    'study':
+    REPO / 'configs' / 'dfm' / 'dfm_tiny_1xb2-240i_synthetic-study.py',
+    'release': REPO / 'configs' / 'dfm' / 'dfm_tiny_synthetic-release.py',
 }
 DEFAULT_SAMPLE = REPO.parent / 'shared' / 'data' / 'kitti_temporal_sample'
 STAGES = ('backbone', 'cost volume', '3D aggregation', 'lifting', 'BEV + head',
@@ -126,6 +135,9 @@ TRAIN_VARIANTS = {
     'bf16': dict(with_cp=False, bf16=True),
     'cp+bf16': dict(with_cp=True, bf16=True),
     'imitation': dict(with_cp=False, bf16=False, imitation=True),
+    # the 3D convolutions in the default layout instead of channels-last
+    # (dfm.models.memory_format): the step before that change
+    'contiguous-3d': dict(with_cp=False, bf16=False, channels_last=False),
 }
 #: the LiDAR teacher of the ``imitation`` variant: the KITTI teacher with
 #: random weights, its sparse encoder (CUDA only in mmcv 2.1) replaced on the
@@ -454,7 +466,8 @@ def _random_teacher(device: torch.device, work_dir: str,
 def _build_model(config: str,
                  device: torch.device,
                  with_cp: bool = False,
-                 imitation: Optional[dict] = None):
+                 imitation: Optional[dict] = None,
+                 channels_last: bool = True):
     from mmdet3d.registry import MODELS
     from mmengine.config import Config
     from mmengine.registry import init_default_scope
@@ -462,6 +475,7 @@ def _build_model(config: str,
     init_default_scope('mmdet3d')
     cfg = Config.fromfile(config)
     cfg.model.with_cp = with_cp
+    cfg.model.conv3d_channels_last = channels_last
     if imitation is not None:
         cfg.model.imitation = imitation
     # random weights are enough to benchmark: no ImageNet download
@@ -677,7 +691,7 @@ def train_worker(spec: dict) -> dict:
             Config.fromfile(
                 spec['config']).model) if spec.get('imitation') else None
         cfg, model = _build_model(spec['config'], device, spec['with_cp'],
-                                  imitation)
+                                  imitation, spec.get('channels_last', True))
     model.train()
     optim_cfg = copy.deepcopy(cfg.get('optim_wrapper', PAPER_OPTIM_WRAPPER))
     if spec['bf16']:

@@ -120,3 +120,89 @@ def test_tables_show_the_metrics():
     assert fusion[2] == '| a | 0.250 |' and len(fusion) == 3
     pose = study.pose_table(metrics).splitlines()[2]
     assert pose.startswith('| a | - | - | 0.0123 | - | 12.35 |')
+
+
+def test_seeds_get_their_own_runs_and_options():
+    args = study.parse_args([
+        'claims', '--seeds', '3', '5', '--work-dir', 'wd', '--max-iters', '60'
+    ])
+    runs = study.seed_runs(args)
+    assert [(r.seed, r.work_dir) for r in runs] == [(3, 'wd/seed3'),
+                                                    (5, 'wd/seed5')]
+    cfg = overridden(runs[1], study.STUDY)
+    assert cfg.randomness.seed == 5
+    assert study.checkpoint_path(runs[0], study.STUDY) == \
+        f'wd/seed3/{study.STUDY}/iter_60.pth'
+    assert study.seed_runs(study.parse_args(['claims']))[0].seed is None
+    with pytest.raises(SystemExit):
+        study.parse_args(['claims', '--seeds', '1', '1'])
+    rows = study.claims_rows(10)
+    assert list(rows) == [
+        'mono only', 'stereo only', 'fused, point-wise', 'noisy pose x10',
+        'noisy pose x10, refined', 'pose-free'
+    ]
+    assert rows['noisy pose x10, refined'] == (f'{study.STUDY}-refine',
+                                               f'{study.STUDY}-refine', 10)
+
+
+def test_seeds_aggregate_to_mean_and_std():
+    per_seed = [{
+        'a': {
+            'x': 1.0,
+            'y': float('nan'),
+            'name': 'text'
+        }
+    }, {
+        'a': {
+            'x': 3.0,
+            'y': 2.0,
+            'name': 'text'
+        }
+    }]
+    out = study.aggregate(per_seed)
+    assert out['a']['x'] == (2.0, 1.0)
+    assert out['a']['y'] == (2.0, 0.0)  # the nan seed is left out
+    assert 'name' not in out['a']
+    assert study.aggregate(per_seed[:1]) is per_seed[0]
+    assert study._fmt((2.0, 1.0)) == '2.00 ± 1.00'
+
+
+def test_claims_checks_compare_against_the_targets():
+    kitti = study.KITTI
+    car = f'{kitti}Car_3D_AP40_moderate_loose'
+    fw = 'fusion_weight/'
+    metrics = {
+        'mono only': {
+            car: (10.0, 1.0)
+        },
+        'stereo only': {
+            car: (19.0, 2.0)
+        },
+        'fused, point-wise': {
+            car: (20.0, 0.5),
+            f'{fw}static_cam_mean': (0.4, 0.0),
+            f'{fw}moving_cam_mean': (0.6, 0.0),
+            f'{fw}static_obj_mean': (0.6, 0.0),
+            f'{fw}moving_obj_mean': (0.5, 0.0)
+        },
+        'noisy pose x10, refined': {
+            'pose/trans_err_mean': (0.1, 0.0),
+            'pose/given_trans_err_mean': (0.5, 0.0),
+            'pose/rot_err_mean': (0.9, 0.0),
+            'pose/given_rot_err_mean': (1.3, 0.0)
+        },
+        'pose-free': {
+            car: (17.0, 1.0),
+            'pose/trans_err_ratio': (0.05, 0.0),
+            'pose/rot_err_mean': (0.7, 0.0)
+        }
+    }
+    lines = study.claims_checks(metrics, 10).splitlines()[2:]
+    verdicts = [line.rsplit('|', 2)[1].strip() for line in lines]
+    # mono: +10 > 1 met; stereo: +1 < std 2 not met; static weight 0.2 below
+    # moving met; moving objects 0.1 below static met; t ratio 5 % met;
+    # rotation 0.7 deg not met; AP 0.85x met; refine t 0.2x but R 0.69x
+    assert verdicts == [
+        'met', 'not met', 'met', 'met', 'met', 'not met', 'met', 'not met'
+    ]
+    assert '+10.00 vs std 1.00' in lines[0]
