@@ -1,13 +1,48 @@
 # The synthetic study of tools/synthetic_study.py (the paper's Table 3
-# ablation and the pose table): the tiny DfM, fused point-wise, on
-# data/synthetic_kitti_study (rendered by that tool), a fixed schedule of
-# 240 iterations of batch 2 with lr 1e-3 -> 1e-4 at iteration 200, one
-# checkpoint and one evaluation at the end. The variants inherit this file.
+# ablation, the pose table, the imitation pair and the seeded claims): the
+# tiny DfM, fused point-wise, on data/synthetic_kitti_study (rendered by
+# that tool), a fixed schedule of 240 iterations of batch 2 with lr 1e-3 ->
+# 1e-4 at iteration 200, one checkpoint and one evaluation at the end. The
+# variants and the released model (dfm_tiny_synthetic-release.py) inherit
+# this file.
+#
+# The range is fitted to the synthetic scenes: the renderer places objects
+# up to 25.5 m deep and 22 m to the side, so depth (BEV x) spans [2, 30.8] m
+# and the width +-22.4 m, with 0.4 m BEV cells: 72 x 112 x 10 voxels
+# (BEVHourglass needs multiples of 4), 16 coarse / 64 fine depth bins every
+# 1.92 / 0.46 m. The tiny model's KITTI range ([2, 59.6] m, +-30.4 m, 0.8 m
+# cells: 3.84 / 0.91 m bins, a pedestrian under one cell) learned ~30x
+# less Car AP in the same iterations (README, "Released model").
 _base_ = ['./dfm_tiny_1xb2-24e_synthetic.py']
 custom_imports = dict(imports=['dfm'], allow_failed_imports=False)
 
 data_root = 'data/synthetic_kitti_study/'
+depth_range = (2.0, 30.8)
+point_cloud_range = [2.0, -22.4, -3.0, 30.8, 22.4, 1.0]
+voxel_size = [0.4, 0.4, 0.4]
+ground_z = -1.65
 max_iters = 240
+
+model = dict(
+    depth_bins=dict(min=depth_range[0], max=depth_range[1]),
+    voxel_lifting=dict(
+        point_cloud_range=point_cloud_range, voxel_size=voxel_size),
+    bbox_head=dict(
+        anchor_generator=dict(ranges=[[
+            point_cloud_range[0], point_cloud_range[1], ground_z,
+            point_cloud_range[3], point_cloud_range[4], ground_z
+        ]] * 3)))
+
+
+def _with_range(pipeline):
+    return [
+        dict(t, point_cloud_range=point_cloud_range)
+        if 'point_cloud_range' in t else t for t in pipeline
+    ]
+
+
+train_pipeline = _with_range(_base_.train_dataloader.dataset.pipeline)
+test_pipeline = _with_range(_base_.val_dataloader.dataset.pipeline)
 train_cfg = dict(
     _delete_=True,
     type='IterBasedTrainLoop',
@@ -22,14 +57,16 @@ param_scheduler = [
         milestones=[200],
         gamma=0.1)
 ]
-train_dataloader = dict(dataset=dict(data_root=data_root))
-val_dataloader = dict(dataset=dict(data_root=data_root))
+train_dataloader = dict(
+    dataset=dict(data_root=data_root, pipeline=train_pipeline))
+val_dataloader = dict(
+    dataset=dict(data_root=data_root, pipeline=test_pipeline))
 test_dataloader = val_dataloader
 # + the mean fusion weight on static / moving cameras and objects (the
 # variants without a weight map -- mono, stereo, shared -- drop it)
 val_evaluator = [
     dict(_base_.val_evaluator[0], ann_file=data_root + 'kitti_infos_val.pkl'),
-    _base_.val_evaluator[1],
+    dict(_base_.val_evaluator[1], depth_range=depth_range),
     dict(
         type='DfMFusionWeightMetric',
         ann_file=data_root + 'kitti_infos_val.pkl',
