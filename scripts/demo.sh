@@ -16,14 +16,16 @@ NUM_VAL=${DEMO_VAL:-24}
 CONFIG=configs/dfm/dfm_tiny_synthetic-release.py
 CHECKPOINT=checkpoints/dfm_tiny_synthetic.pth
 start=$(date +%s)
+mkdir -p "$OUT"
 [ -f "$CHECKPOINT" ] || { echo "demo: $CHECKPOINT is missing" >&2; exit 1; }
 
 echo "== rendering $NUM_VAL val samples of seed $SEED into $DATA"
 "$PY" tools/make_synthetic_kitti.py --out-dir "$DATA" --num-train 0 \
     --num-val "$NUM_VAL" --seed "$SEED" --image-scale 0.5 \
     --max-object-depth 25 --static-camera-fraction 0.25 --workers 2 \
-    --overwrite >/dev/null
-"$PY" tools/create_data.py kitti --root-path "$DATA" --no-progress >/dev/null
+    --overwrite >"$OUT/render.log" 2>&1 || { tail -n 30 "$OUT/render.log" >&2; exit 1; }
+"$PY" tools/create_data.py kitti --root-path "$DATA" --no-progress \
+    >>"$OUT/render.log" 2>&1 || { tail -n 30 "$OUT/render.log" >&2; exit 1; }
 
 echo "== tools/test.py (the release config on $DATA)"
 ANN="$DATA/kitti_infos_val.pkl"
@@ -33,7 +35,7 @@ rm -rf "$OUT/test"
     "test_dataloader.dataset.data_root=$DATA/" \
     "test_evaluator.0.ann_file=$ANN" "test_evaluator.2.ann_file=$ANN" \
     "test_evaluator.2.moving_flags_file=$DATA/synthetic_kitti.json" \
-    >"$OUT.test.log" 2>&1 || { tail -n 30 "$OUT.test.log" >&2; exit 1; }
+    >"$OUT/test.log" 2>&1 || { tail -n 30 "$OUT/test.log" >&2; exit 1; }
 
 echo "== tools/demo.py (the first val sample, with its ground truth and LiDAR)"
 read -r IDX DRIVE FRAME < <("$PY" - "$ANN" <<'PYEOF'
@@ -50,7 +52,7 @@ rm -rf "$OUT/vis_sample"
     --frame "$FRAME" --frame-offsets 1 --gt-label "$T/label_2/$IDX.txt" \
     --lidar "$T/velodyne/$IDX.bin" --config "$CONFIG" \
     --checkpoint "$CHECKPOINT" --out-dir "$OUT/vis_sample" --score-thr 0.3 \
-    >"$OUT.demo.log" 2>&1 || { tail -n 30 "$OUT.demo.log" >&2; exit 1; }
+    >"$OUT/demo.log" 2>&1 || { tail -n 30 "$OUT/demo.log" >&2; exit 1; }
 
 echo
 "$PY" tools/print_metrics.py "$OUT/test"
@@ -60,5 +62,5 @@ for kind in panel boxes bev depth error fusion; do
     ls "$OUT/vis_sample/vis/$IDX"_"$kind".* 2>/dev/null | sed 's/^/  /'
 done
 echo "detections: $OUT/vis_sample/preds/$IDX.json"
-echo "logs:       $OUT.test.log, $OUT.demo.log"
+echo "logs:       $OUT/test.log, $OUT/demo.log"
 echo "demo done in $(( $(date +%s) - start )) s"
