@@ -105,18 +105,16 @@ def pose_rows(large_noise_scale: float) -> Dict[str, tuple]:
 def claims_rows(large_noise_scale: float) -> Dict[str, tuple]:
     """The rows that test the paper's claims (issue #15's seeded study):
     the three depth pathways, the pose refinement on the large pose error
-    and the pose-free model."""
+    (``large_noise_scale`` must not be 1) and the pose-free model."""
     scale = f'{large_noise_scale:g}'
+    pose = pose_rows(large_noise_scale)
     rows = {
         name: ABLATION_ROWS[name]
         for name in ('mono only', 'stereo only', 'fused, point-wise')
     }
-    rows[f'noisy pose x{scale}'] = (STUDY, f'{STUDY}-noisy-pose',
-                                    large_noise_scale)
-    rows[f'noisy pose x{scale}, refined'] = (f'{STUDY}-refine',
-                                             f'{STUDY}-refine',
-                                             large_noise_scale)
-    rows['pose-free'] = (f'{STUDY}-pose-free', f'{STUDY}-pose-free', 1)
+    for name in (f'noisy pose x{scale}', f'noisy pose x{scale}, refined',
+                 'pose-free'):
+        rows[name] = pose[name]
     return rows
 
 
@@ -184,6 +182,9 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         parser.error('--max-iters must be >= 6')
     if not args.large_noise_scale > 0:
         parser.error('--large-noise-scale must be > 0')
+    if args.study == 'claims' and args.large_noise_scale == 1:
+        parser.error('the claims study refines the large pose error: '
+                     '--large-noise-scale must not be 1')
     if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
         parser.error(f'--seeds must differ, got {args.seeds}')
     args.seed = None

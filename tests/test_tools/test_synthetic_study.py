@@ -134,8 +134,10 @@ def test_seeds_get_their_own_runs_and_options():
     assert study.checkpoint_path(runs[0], study.STUDY) == \
         f'wd/seed3/{study.STUDY}/iter_60.pth'
     assert study.seed_runs(study.parse_args(['claims']))[0].seed is None
-    with pytest.raises(SystemExit):
-        study.parse_args(['claims', '--seeds', '1', '1'])
+    for bad in (['claims', '--seeds', '1',
+                 '1'], ['claims', '--large-noise-scale', '1']):
+        with pytest.raises(SystemExit):
+            study.parse_args(bad)
     rows = study.claims_rows(10)
     assert list(rows) == [
         'mono only', 'stereo only', 'fused, point-wise', 'noisy pose x10',
