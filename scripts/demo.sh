@@ -17,25 +17,31 @@ CONFIG=configs/dfm/dfm_tiny_synthetic-release.py
 CHECKPOINT=checkpoints/dfm_tiny_synthetic.pth
 start=$(date +%s)
 mkdir -p "$OUT"
+# run_logged LOG CMD...: CMD's output appended to LOG; on failure its tail
+run_logged() {
+    local log=$1
+    shift
+    "$@" >>"$log" 2>&1 || { tail -n 30 "$log" >&2; exit 1; }
+}
+rm -f "$OUT/render.log" "$OUT/test.log" "$OUT/demo.log"
 [ -f "$CHECKPOINT" ] || { echo "demo: $CHECKPOINT is missing" >&2; exit 1; }
 
 echo "== rendering $NUM_VAL val samples of seed $SEED into $DATA"
-"$PY" tools/make_synthetic_kitti.py --out-dir "$DATA" --num-train 0 \
-    --num-val "$NUM_VAL" --seed "$SEED" --image-scale 0.5 \
-    --max-object-depth 25 --static-camera-fraction 0.25 --workers 2 \
-    --overwrite >"$OUT/render.log" 2>&1 || { tail -n 30 "$OUT/render.log" >&2; exit 1; }
-"$PY" tools/create_data.py kitti --root-path "$DATA" --no-progress \
-    >>"$OUT/render.log" 2>&1 || { tail -n 30 "$OUT/render.log" >&2; exit 1; }
+run_logged "$OUT/render.log" "$PY" tools/make_synthetic_kitti.py \
+    --out-dir "$DATA" --num-train 0 --num-val "$NUM_VAL" --seed "$SEED" \
+    --image-scale 0.5 --max-object-depth 25 --static-camera-fraction 0.25 \
+    --workers 2 --overwrite
+run_logged "$OUT/render.log" "$PY" tools/create_data.py kitti \
+    --root-path "$DATA" --no-progress
 
 echo "== tools/test.py (the release config on $DATA)"
 ANN="$DATA/kitti_infos_val.pkl"
 rm -rf "$OUT/test"
-"$PY" tools/test.py "$CONFIG" "$CHECKPOINT" --work-dir "$OUT/test" \
-    --cfg-options "val_dataloader.dataset.data_root=$DATA/" \
+run_logged "$OUT/test.log" "$PY" tools/test.py "$CONFIG" "$CHECKPOINT" \
+    --work-dir "$OUT/test" --cfg-options "val_dataloader.dataset.data_root=$DATA/" \
     "test_dataloader.dataset.data_root=$DATA/" \
     "test_evaluator.0.ann_file=$ANN" "test_evaluator.2.ann_file=$ANN" \
-    "test_evaluator.2.moving_flags_file=$DATA/synthetic_kitti.json" \
-    >"$OUT/test.log" 2>&1 || { tail -n 30 "$OUT/test.log" >&2; exit 1; }
+    "test_evaluator.2.moving_flags_file=$DATA/synthetic_kitti.json"
 
 echo "== tools/demo.py (the first val sample, with its ground truth and LiDAR)"
 read -r IDX DRIVE FRAME < <("$PY" - "$ANN" <<'PYEOF'
@@ -47,12 +53,11 @@ PYEOF
 )
 T="$DATA/training"
 rm -rf "$OUT/vis_sample"
-"$PY" tools/demo.py "$T/image_2/$IDX.png" "$T/prev_2/${IDX}_01.png" \
-    --cam2img "$T/calib/$IDX.txt" --pose "$DATA/raw/$DRIVE/pose.txt" \
+run_logged "$OUT/demo.log" "$PY" tools/demo.py "$T/image_2/$IDX.png" \
+    "$T/prev_2/${IDX}_01.png" --cam2img "$T/calib/$IDX.txt" --pose "$DATA/raw/$DRIVE/pose.txt" \
     --frame "$FRAME" --frame-offsets 1 --gt-label "$T/label_2/$IDX.txt" \
     --lidar "$T/velodyne/$IDX.bin" --config "$CONFIG" \
-    --checkpoint "$CHECKPOINT" --out-dir "$OUT/vis_sample" --score-thr 0.3 \
-    >"$OUT/demo.log" 2>&1 || { tail -n 30 "$OUT/demo.log" >&2; exit 1; }
+    --checkpoint "$CHECKPOINT" --out-dir "$OUT/vis_sample" --score-thr 0.3
 
 echo
 "$PY" tools/print_metrics.py "$OUT/test"

@@ -25,6 +25,7 @@ CONFIG = REPO / 'configs' / 'dfm' / 'dfm_tiny_synthetic-release.py'
 #: 21, make demo renders seed 1234), rendered as the release data, with a
 #: fully visible car (not truncated, not occluded) within 20 m
 SEED = 4242
+MAX_SAMPLES = 20
 RENDER = SyntheticConfig(image_scale=0.5, max_object_depth=25)
 #: the top prediction on it (label, score, camera box x y z l h w yaw)
 RECORDED = dict(
@@ -42,13 +43,15 @@ BOX_TOL = 0.02
 def predict_fixed_sample():
     """The released model's prediction on the fixed sample and the
     sample's ground-truth labels (Car, Pedestrian, Cyclist)."""
-    index = 0
-    while True:
+    for index in range(MAX_SAMPLES):
         sample = generate_sample(SEED, 'val', index, RENDER)
         if any(lb.type == 'Car' and lb.truncated == 0 and lb.occluded == 0
                and lb.location[2] < 20 for lb in sample.labels):
             break
-        index += 1
+    else:
+        raise AssertionError(f'none of the first {MAX_SAMPLES} val samples of '
+                             f'seed {SEED} has a fully visible car within '
+                             '20 m: the renderer changed')
     cur = sample.current_frame
     cur2prev = relative_pose(sample.cam2global[cur],
                              sample.cam2global[cur - 1])

@@ -141,8 +141,9 @@ class DfMPoseMetric(BaseMetric):
             result = dict(
                 pred=pose_errors(pred, target),
                 given=None,
-                motion=pose_errors(
-                    np.broadcast_to(np.eye(4), target.shape), target))
+                motion_trans=np.linalg.norm(target[:, :3, 3], axis=-1),
+                motion_rot=rotation_angle_deg(
+                    _nearest_rotation(target[:, :3, :3])))
             if has_exact:
                 check_rigid(given, f'{_NAME}: cur2prev')
                 result['given'] = pose_errors(given, target)
@@ -170,9 +171,10 @@ class DfMPoseMetric(BaseMetric):
     def compute_metrics(self, results: List[dict]) -> Dict[str, float]:
         """Means and medians over all stored frames."""
         metrics = self._summary([r['pred'] for r in results], 'pred')
-        motion = self._summary([r['motion'] for r in results], 'motion')
-        metrics['motion_trans_mean'] = motion['motion_trans_err_mean']
-        metrics['motion_rot_mean'] = motion['motion_rot_err_mean']
+        for key in ('motion_trans', 'motion_rot'):
+            values = np.concatenate([r[key] for r in results] + [np.zeros(0)])
+            metrics[f'{key}_mean'] = float(
+                values.mean()) if values.size else float('nan')
         metrics['trans_err_ratio'] = metrics['trans_err_mean'] / \
             metrics['motion_trans_mean'] if metrics['motion_trans_mean'] > 0 \
             else float('nan')

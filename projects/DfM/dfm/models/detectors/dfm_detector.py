@@ -84,8 +84,9 @@ class DfMDetector(Base3DDetector):
         conv3d_channels_last (bool): Store the 3D convolutions' weights
             channels-last (:mod:`dfm.models.memory_format`), so that the
             volumes run channels-last through them: same values up to
-            float32 summation order, a faster training step on the CPU.
-            Defaults to True.
+            float32 summation order; oneDNN's backward of an 8-channel 3D
+            conv is 3.8x faster so (the whole step's gain is not settled,
+            see the README). Defaults to True.
         train_cfg (dict, optional): Training config of ``bbox_head``.
         test_cfg (dict, optional): Test config of ``bbox_head`` (NMS).
         data_preprocessor (dict, optional): e.g. ``Det3DDataPreprocessor``.
