@@ -24,6 +24,8 @@ Subcommands:
   translation axis from the identity, and a fresh head fitted with the
   photometric loss and with the L1 pose loss
   (``tools/pose_diagnosis_detector.py``).
+- ``geometric``: the geometric estimator's variants on the released model's
+  pass-1 depth and its spread (``tools/pose_diagnosis_geometric.py``).
 
 Usage::
 
@@ -32,6 +34,9 @@ Usage::
     python tools/pose_diagnosis.py head [--features random|released]
     python tools/pose_diagnosis.py estimator [--pairs 8]
     python tools/pose_diagnosis.py detector [--data-root DIR] [--steps 300]
+        [--detector-train-samples N]
+    python tools/pose_diagnosis.py geometric [--data-root DIR]
+        [--geometric-samples 40]
 """
 import argparse
 import json
@@ -306,7 +311,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument(
         'command',
-        choices=('landscape', 'free', 'head', 'estimator', 'detector'))
+        choices=('landscape', 'free', 'head', 'estimator', 'detector',
+                 'geometric'))
     parser.add_argument('--seed', type=int, default=99)
     parser.add_argument('--pairs', type=int, default=1, help='synthetic pairs')
     parser.add_argument(
@@ -341,17 +347,39 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=24,
         help='detector: moving-camera val samples (half trained on)')
     parser.add_argument(
+        '--detector-train-samples',
+        type=int,
+        default=0,
+        help='detector: fit the head on this many moving-camera training '
+        'samples and hold out every val sample (default 0: fit on half of '
+        'the val samples)')
+    parser.add_argument(
         '--detector-scales',
         type=float,
         nargs='+',
         default=(0.1, 1.0),
         help='detector: translation scales (m per raw unit) of the head fit')
+    parser.add_argument(
+        '--geometric-samples',
+        type=int,
+        default=40,
+        help='geometric: moving-camera val samples at most')
+    parser.add_argument(
+        '--max-depth-rel-std',
+        type=float,
+        default=0.2,
+        help='geometric: a pixel is confident when its depth spread is '
+        'below this fraction of its depth')
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args(argv)
     if args.pairs < 0 or args.steps < 0 or min(args.head_pairs) < 1:
         parser.error('--pairs, --steps must be >= 0, --head-pairs >= 1')
-    if args.detector_samples < 2 or min(args.detector_scales) <= 0:
-        parser.error('--detector-samples must be >= 2, --detector-scales > 0')
+    if args.detector_samples < 2 or min(args.detector_scales) <= 0 or \
+            args.detector_train_samples < 0 or args.geometric_samples < 1 \
+            or not args.max_depth_rel_std > 0:
+        parser.error('--detector-samples must be >= 2, --detector-scales > 0'
+                     ', --detector-train-samples >= 0, --geometric-samples '
+                     '>= 1, --max-depth-rel-std > 0')
     return args
 
 
@@ -364,6 +392,9 @@ def main(argv=None) -> None:
     elif args.command == 'detector':
         from pose_diagnosis_detector import detector, print_detector
         commands = dict(detector=(detector, print_detector))
+    elif args.command == 'geometric':
+        from pose_diagnosis_geometric import geometric, print_geometric
+        commands = dict(geometric=(geometric, print_geometric))
     else:
         commands = dict(
             landscape=(landscape, print_landscape),

@@ -11,11 +11,16 @@ for both frames. With those fixed:
   identity plus a translation along each camera axis, and at the exact
   pose;
 - ``fit``: a fresh ``PoseFreeHead`` (the release config's sizes) trained by
-  AdamW on the first half of the samples (batch 2), with the photometric
-  loss alone and with the L1 pose loss alone, for each
+  AdamW (batch 2) on the first half of the samples, or with
+  ``--detector-train-samples N`` on the first N moving-camera samples of
+  the split's training set (the val samples all held out), with the
+  photometric loss alone and with the L1 pose loss alone, for each
   ``--detector-scales`` translation scale; the median rotation error (deg)
-  and translation error (fraction of the motion) on both halves at four
-  points of the run.
+  and translation error (fraction of the motion) on the fitted and the
+  held-out samples at four points of the run;
+- ``baseline``: the same errors of a constant prediction, the fitted
+  samples' mean translation with no rotation: a head below it has learned
+  nothing of each pair's motion.
 """
 import time
 from typing import Dict, List
@@ -36,9 +41,12 @@ MIN_MOTION_M = 0.5
 STEPS_M = (-1., -0.3, 0.3, 1., 2.)
 
 
-def detector_inputs(data_root: str, count: int) -> Dict[str, torch.Tensor]:
-    """The first ``count`` moving-camera val samples of ``data_root`` with
-    the released detector's depth (given pose) and last-stage features.
+def detector_inputs(data_root: str,
+                    count: int,
+                    split: str = 'val') -> Dict[str, torch.Tensor]:
+    """The first ``count`` moving-camera samples of a split (``'val'`` or
+    ``'train'``, through the test pipeline) of ``data_root`` with the
+    released detector's depth (given pose) and last-stage features.
 
     Returns:
         dict: ``x`` (S, 2, C, h, w), ``imgs`` (S, 2, 3, H, W) RGB in [0, 1],
@@ -50,7 +58,10 @@ def detector_inputs(data_root: str, count: int) -> Dict[str, torch.Tensor]:
     register_all_modules()
     cfg = Config.fromfile(str(RELEASE_CONFIG))
     model = build_inference_model(cfg, str(CHECKPOINT), 'cpu')
-    dataset_cfg = dict(cfg.val_dataloader.dataset, data_root=data_root + '/')
+    dataset_cfg = dict(
+        cfg.val_dataloader.dataset,
+        data_root=data_root + '/',
+        ann_file=f'kitti_infos_{split}.pkl')
     dataset = DATASETS.build(dataset_cfg)
     picked = []
     for index in range(len(dataset)):
@@ -63,9 +74,9 @@ def detector_inputs(data_root: str, count: int) -> Dict[str, torch.Tensor]:
         if len(picked) == count:
             break
     if len(picked) < count:
-        raise ValueError(f'{data_root}: {len(picked)} val samples of a '
+        raise ValueError(f'{data_root}: {len(picked)} {split} samples of a '
                          f'camera moving >= {MIN_MOTION_M} m, '
-                         f'--detector-samples asks for {count}')
+                         f'{count} asked for')
     data = model.data_preprocessor(pseudo_collate(picked), False)
     imgs = data['inputs']['imgs'][:, :2]
     with torch.no_grad():
@@ -122,7 +133,12 @@ def _errors(head: PoseFreeHead, inputs: dict) -> List[float]:
     """Median rotation error (deg) and translation error / motion."""
     with torch.no_grad():
         pose = head.decode(head(inputs['x'][:, 0], inputs['x'][:, 1:]))[:, 0]
-    gt = inputs['gt'][:, 0]
+    return _pose_errors(pose, inputs['gt'][:, 0])
+
+
+def _pose_errors(pose: torch.Tensor, gt: torch.Tensor) -> List[float]:
+    """Median rotation error (deg) and translation error / motion of
+    ``(S, 4, 4)`` poses against ``(S, 4, 4)`` targets."""
     rot, trans = zip(*(errors(p, g) for p, g in zip(pose, gt)))
     # the translation median as torch takes it (the lower middle value)
     fraction = torch.tensor(trans) / gt[:, :3, 3].norm(dim=-1).clamp(min=1e-6)
@@ -164,12 +180,28 @@ def fit_head(train: dict, held_out: dict, loss: str, translation_scale: float,
     return dict(history=history, seconds=time.time() - tic)
 
 
+def mean_baseline(train: dict, held_out: dict) -> dict:
+    """Errors of the constant prediction: ``train``'s mean translation, the
+    identity rotation."""
+    mean = torch.eye(4, dtype=torch.float64)
+    mean[:3, 3] = train['gt'][:, 0, :3, 3].mean(0)
+    return {
+        name: _pose_errors(mean.expand_as(part['gt'][:, 0]), part['gt'][:, 0])
+        for name, part in (('train', train), ('held_out', held_out))
+    }
+
+
 def detector(args) -> dict:
     torch.manual_seed(0)
     inputs = detector_inputs(args.data_root, args.detector_samples)
-    half = args.detector_samples // 2
-    train = {k: v[:half] for k, v in inputs.items()}
-    held_out = {k: v[half:] for k, v in inputs.items()}
+    if args.detector_train_samples:
+        train = detector_inputs(args.data_root, args.detector_train_samples,
+                                'train')
+        held_out = inputs
+    else:
+        half = args.detector_samples // 2
+        train = {k: v[:half] for k, v in inputs.items()}
+        held_out = {k: v[half:] for k, v in inputs.items()}
     fits = {}
     for loss in ('photometric', 'l1 pose'):
         for scale in args.detector_scales:
@@ -178,6 +210,8 @@ def detector(args) -> dict:
     motion = inputs['gt'][:, 0, :3, 3].norm(dim=-1)
     return dict(
         samples=len(inputs['x']),
+        fitted_samples=len(train['x']),
+        baseline=mean_baseline(train, held_out),
         image_hw=inputs['img_shape'][0].tolist(),
         motion_median_m=float(motion.median()),
         landscape=landscape_rows(inputs),
@@ -195,8 +229,12 @@ def print_detector(out: dict) -> None:
           f"{scan['exact']:.4f}")
     for axis, losses in scan['axes'].items():
         print(f'  {axis}: ' + '  '.join(f'{v:.4f}' for v in losses))
-    print('fresh head on the first half (train) / the other half (held '
-          'out): median rot deg / trans fraction of the motion')
+    print(f"fresh head fitted on {out['fitted_samples']} samples / held "
+          'out: median rot deg / trans fraction of the motion')
+    base = out['baseline']
+    print(f"  {'constant: mean translation, no rotation':32s} "
+          f"{base['train'][0]:.2f}/{base['train'][1]:.0%} "
+          f"{base['held_out'][0]:.2f}/{base['held_out'][1]:.0%}")
     for name, res in out['fits'].items():
         cells = '  '.join(
             f"[{h['step']}] {h['train'][0]:.2f}/{h['train'][1]:.0%} "

@@ -137,7 +137,7 @@ def real_rows() -> Dict[str, dict]:
                 out[key] = dict(
                     pnp=_errs(info['candidates']['pnp']['start'], ref),
                     geometric=_errs(pose, ref),
-                    num_inliers=info['pnp']['num_inliers'])
+                    num_inliers=info['features']['num_inliers'])
             except ValueError as err:
                 out[key] = dict(error=str(err))
     return out

@@ -51,16 +51,16 @@ def test_no_pose_is_required(inferencer):
 
 
 def test_geometric_pose_is_close_to_the_exact_one(inferencer, moving_pair):
-    """Measured on this pair: 0.05 deg and 1.5 % of the 1.0 m motion (PnP
-    on the model's depth without motion evidence, then direct alignment);
-    over the 30 moving val frames of the README's measurement the median
-    is given there. The bounds leave room for float32 rounding across
-    CPUs, far below the 1.5 deg / 100 % of the identity."""
+    """The epipolar estimate on the model's confident depth (without motion
+    evidence), then direct alignment; over the 30 moving val frames of the
+    README's measurement the median is given there. The bounds leave room
+    for float32 rounding across CPUs, far below the 1.5 deg / 100 % of the
+    identity."""
     pred = inferencer(
         moving_pair['item'], return_datasamples=True)['predictions'][0]
     truth = moving_pair['cur2prev']
     pose = pred.pred_cur2prev[0].cpu().numpy()
-    assert pred.pred_pose_source == ['pnp']
+    assert pred.pred_pose_source == ['epipolar']
     rot = float(rotation_angle_deg(rigid_inverse(truth) @ pose))
     trans = float(np.linalg.norm(pose[:3, 3] - truth[:3, 3]))
     assert rot < 0.5 and trans < 0.1 * np.linalg.norm(truth[:3, 3])

@@ -66,6 +66,29 @@ def test_known_translation_and_rotation_errors():
     assert out['pose/trans_err_ratio'] == pytest.approx(0.1 / np.mean(norms))
 
 
+def test_moving_frames_relative_errors():
+    """Only frames moving >= min_motion_m enter the ``moving_*`` figures:
+    a stopped frame (0.1 m) with a large relative error is left out."""
+    stopped = _pose(t=(0., 0., 0.1))
+    metric = METRICS.build(dict(type='DfMPoseMetric', min_motion_m=0.5))
+    metric.dataset_meta = {}
+    metric.process({}, [
+        _sample([_pose(t=(0., 0.1, 0.)) @ GT2], [GT2]),
+        _sample([_pose(t=(0.3, 0., 0.)) @ GT], [GT]),
+        _sample([_pose(t=(0.3, 0., 0.)) @ GT @ _pose((0., 0., 4.))], [GT]),
+        _sample([_pose()], [stopped]),
+    ])
+    out = metric.evaluate(size=4)
+    assert out['pose/moving_num_frames'] == 3
+    rel = sorted([0.1 / np.linalg.norm(GT2[:3, 3])] +
+                 [0.3 / np.linalg.norm(GT[:3, 3])] * 2)
+    assert out['pose/moving_trans_err_rel_median'] == pytest.approx(
+        rel[1], abs=1e-6)
+    assert out['pose/moving_rot_err_median'] == pytest.approx(0., abs=1e-4)
+    with pytest.raises(ValueError, match='min_motion_m must be > 0'):
+        METRICS.build(dict(type='DfMPoseMetric', min_motion_m=0))
+
+
 def test_exact_target_and_given_errors():
     """With ``cur2prev_exact`` the target is the exact pose, and the given
     (noisy) ``cur2prev`` gets its own errors."""

@@ -113,7 +113,7 @@ def test_too_few_features(synthetic_pair, warnings_logged):
     assert '\n' not in str(err.value) and 'matches' in str(err.value)
     pose, info = estimate_cur2prev_geometric(*args, on_failure='identity')
     np.testing.assert_array_equal(pose, np.eye(4))
-    assert info['source'] == 'fallback' and info['pnp_error']
+    assert info['source'] == 'fallback' and info['features_error']
     assert any('PnP failed' in msg for msg in warnings_logged())
 
 

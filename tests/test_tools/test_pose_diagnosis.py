@@ -107,6 +107,45 @@ def test_detector_diagnosis_on_a_small_split(synthetic_tree):
     ]
     for fit in out['fits'].values():
         assert [h['step'] for h in fit['history']] == [1, 2]
+    assert out['fitted_samples'] == 1 and set(
+        out['baseline']) == {'train', 'held_out'}
     args.detector_samples = 3
     with pytest.raises(ValueError, match='2 val samples of a camera moving'):
         det.detector(args)
+
+
+def test_detector_mean_baseline_is_the_constant_prediction():
+    """The baseline predicts the fitted samples' mean translation, no
+    rotation: motions of 1 and 3 m give 2 m, 100 % and 33 % off them (the
+    lower middle value is the median) and exact on a 2 m held-out pair."""
+    import pose_diagnosis_detector as det
+
+    def poses(*forward):
+        out = torch.eye(4, dtype=torch.float64).repeat(len(forward), 1, 1, 1)
+        out[:, 0, 2, 3] = torch.tensor(forward, dtype=torch.float64)
+        return dict(gt=out)
+
+    base = det.mean_baseline(poses(1., 3.), poses(2.))
+    assert base['train'] == [0.0, pytest.approx(1 / 3)]
+    assert base['held_out'] == [0.0, 0.0]
+
+
+def test_geometric_diagnosis_on_a_small_split(synthetic_tree):
+    """The ``geometric`` subcommand: every variant of the estimator on the
+    released model's pass-1 depth, per moving frame (a frame the estimator
+    cannot handle falls back to the identity: 100 % of its motion, never a
+    NaN)."""
+    import pose_diagnosis_geometric as geo
+    args = diag.parse_args([
+        'geometric', '--data-root',
+        str(synthetic_tree), '--geometric-samples', '1'
+    ])
+    out = geo.geometric(args)
+    assert out['frames'] == 1 and out['motion_median_m'] >= geo.MIN_MOTION_M
+    assert list(out['variants']) == list(geo.VARIANTS)
+    for row in out['variants'].values():
+        assert math.isfinite(row['trans_rel_median'])
+        assert math.isfinite(row['rot_median_deg'])
+        assert 0 <= row['within_5_percent'] <= 1 and row['fallback'] in (0, 1)
+    with pytest.raises(SystemExit):
+        diag.parse_args(['geometric', '--max-depth-rel-std', '0'])

@@ -175,6 +175,30 @@ def test_head_batch_invariance_eval():
                 batched[i:i + 1], single, atol=1e-10, rtol=0)
 
 
+def test_depth_and_spread_of_known_distributions():
+    """``predict_depth_and_spread``: its depth is ``predict_depth_map``'s;
+    the spread is the standard deviation of the fine distribution, checked
+    against a direct computation on the fine logits (float64) and ~0 for a
+    distribution peaked on one bin."""
+    head = _head().double()
+    coarse = torch.randn(2, 5, 12, 16, dtype=torch.float64)
+    depth, spread = head.predict_depth_and_spread(coarse, (12, 16))
+    torch.testing.assert_close(
+        depth, head.predict_depth_map(coarse, (12, 16)), atol=1e-12, rtol=0)
+    prob = head.fine_logits(coarse, (12, 16)).softmax(dim=1)
+    centers = head.bin_centers.double()[None, :, None, None]
+    var = (prob * (centers - depth[:, None])**2).sum(1)
+    torch.testing.assert_close(spread, var.sqrt(), atol=1e-12, rtol=0)
+    peaked = torch.full((1, 5, 12, 16), -50., dtype=torch.float64)
+    peaked[:, 2] = 50.
+    depth, spread = head.predict_depth_and_spread(peaked, (12, 16))
+    # the fine bins beside the peak keep ~exp(-25) of the mass each, 0.5 m
+    # away: a spread of ~sqrt(2 exp(-25)) x 0.5 m = 2.6e-6 m
+    assert spread.max() < 1e-5
+    torch.testing.assert_close(
+        depth, torch.full_like(depth, 6.), atol=1e-6, rtol=0)
+
+
 def test_head_bad_config_and_inputs_raise():
     with pytest.raises(ValueError, match='must equal'):
         _head(

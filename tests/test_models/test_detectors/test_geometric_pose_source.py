@@ -43,6 +43,10 @@ def test_default_pose_source_is_the_models_own(tiny_cfg):
           fusion=dict(mode='mono_only')), "'mono_only' uses no ego-motion"),
     (dict(geometric_pose=dict(refine_given=True)),
      "geometric_pose is read only with pose_source='geometric'"),
+    (dict(pose_source='geometric', geometric_pose=dict(features='orb')),
+     'geometric_pose.features must be one of'),
+    (dict(pose_source='geometric', geometric_pose=dict(max_depth_rel_std=0)),
+     'geometric_pose.max_depth_rel_std must be > 0'),
 ])
 def test_bad_pose_source_is_a_one_line_error(tiny_cfg, model, match):
     if 'fusion' in model:
@@ -70,12 +74,13 @@ def test_pass_one_is_the_static_fallback(tiny_cfg, packed_samples, make_batch):
                                                      batch['data_samples'],
                                                      'given')
         img_hw = tuple(imgs.shape[-2:])
-        depth = model._depth_map(
+        depth, spread = model._depth_and_spread(
             *static_fallback(frames, model.match_key, geometry), img_hw)
         feats = model.extract_feat(static['inputs'], static['data_samples'])
         expected = model.depth_head.predict_depth_map(feats.depth_logits,
                                                       img_hw)
     torch.testing.assert_close(depth, expected, rtol=1e-4, atol=1e-4)
+    assert spread.shape == depth.shape and (spread >= 0).all()
 
 
 def test_image_region_is_the_unpadded_image():
@@ -90,8 +95,9 @@ def test_image_region_is_the_unpadded_image():
 def test_geometric_prediction_is_stored_and_finite(tiny_cfg, packed_samples,
                                                    make_batch,
                                                    warnings_logged):
-    """No pose in the metainfo; an untrained depth gives PnP too few
-    matches: the identity with the estimator's warning."""
+    """No pose in the metainfo; an untrained depth (unsure everywhere, so
+    no pixel is trusted) gives the epipolar estimate no depth-backed match:
+    the identity with the estimator's warning."""
     model = build(tiny_cfg, pose_source='geometric')
     sample = copy.deepcopy(packed_samples['plain'])
     del sample['data_samples'].cur2prev
@@ -100,8 +106,8 @@ def test_geometric_prediction_is_stored_and_finite(tiny_cfg, packed_samples,
         out = model(**batch, mode='predict')[0]
     pose = out.pred_cur2prev.cpu().numpy()
     assert pose.shape == (1, 4, 4) and np.isfinite(pose).all()
-    assert out.pred_pose_source in (['pnp'], ['fallback'])
+    assert out.pred_pose_source in (['epipolar'], ['fallback'])
     if out.pred_pose_source == ['fallback']:
         np.testing.assert_array_equal(pose[0], np.eye(4))
-        assert any('PnP failed' in m for m in warnings_logged())
+        assert any('epipolar estimate failed' in m for m in warnings_logged())
     assert torch.isfinite(out.pred_depth_map).all()

@@ -68,8 +68,9 @@ class DfMPoseMetric(BaseMetric):
       transforms, in the (augmented) frame of the metainfo ``cur2prev``
       (a pose head's, or the geometric pose source's),
     - optional ``pred_pose_source``: per frame the geometric estimator's
-      start (``'pnp'``, ``'init'``, ``'static'``, ``'fallback'``): frames it
-      failed on (the identity) are counted in ``num_fallback_frames``,
+      start (``'pnp'`` or ``'epipolar'``, ``'init'``, ``'static'``,
+      ``'fallback'``): frames it failed on (the identity) are counted in
+      ``num_fallback_frames``,
     - the target: metainfo ``cur2prev_exact`` ``(N, 4, 4)`` when present (a
       pose-noise transform keeps the exact pose there before perturbing
       ``cur2prev``), else metainfo ``cur2prev``,
@@ -91,6 +92,11 @@ class DfMPoseMetric(BaseMetric):
       of the target motion (translation norm, rotation angle) over the same
       frames, and ``trans_err_ratio``: ``trans_err_mean / motion_trans_mean``
       (the translation error relative to the motion),
+    - ``moving_num_frames``, ``moving_trans_err_rel_median`` and
+      ``moving_rot_err_median``: over the frames whose target translation
+      is at least ``min_motion_m`` (a stopped car's identity is easy, and
+      its relative error undefined), the median of ``|t_pred - t_target| /
+      |t_target|`` per frame and of the rotation error (deg),
     - ``given_trans_err_{mean,median}``, ``given_rot_err_{mean,median}``,
       ``given_num_frames``: the same errors of the given (noisy) metainfo
       ``cur2prev`` against ``cur2prev_exact``, over the evaluated frames of
@@ -102,15 +108,22 @@ class DfMPoseMetric(BaseMetric):
     (``dfm.geometry.check_rigid``).
 
     Args:
+        min_motion_m: the smallest target translation (m) of a frame in
+            the ``moving_*`` figures. Defaults to 0.5.
         collect_device: ``'cpu'`` or ``'gpu'``, for distributed collection.
         prefix: metric name prefix (default ``'pose'``).
     """
     default_prefix = 'pose'
 
     def __init__(self,
+                 min_motion_m: float = 0.5,
                  collect_device: str = 'cpu',
                  prefix: Optional[str] = None) -> None:
         super().__init__(collect_device=collect_device, prefix=prefix)
+        if not min_motion_m > 0:
+            raise ValueError(f'{_NAME}: min_motion_m must be > 0, got '
+                             f'{min_motion_m!r}')
+        self.min_motion_m = float(min_motion_m)
 
     def process(self, data_batch: dict, data_samples: Sequence[dict]) -> None:
         """Store the per-frame errors of each sample of the batch."""
@@ -180,6 +193,26 @@ class DfMPoseMetric(BaseMetric):
                     fn(values)) if values.size else float('nan')
         return out
 
+    def _moving(self, results: List[dict]) -> Dict[str, float]:
+        """The ``moving_*`` figures (class docstring)."""
+        trans, rot, motion = (
+            np.concatenate([
+                r['pred'][k] if k != 'motion' else r['motion_trans']
+                for r in results
+            ] + [np.zeros(0)]) for k in ('trans', 'rot', 'motion'))
+        moving = motion >= self.min_motion_m
+        out = dict(moving_num_frames=int(moving.sum()))
+        if not moving.any():
+            return dict(
+                out,
+                moving_trans_err_rel_median=float('nan'),
+                moving_rot_err_median=float('nan'))
+        return dict(
+            out,
+            moving_trans_err_rel_median=float(
+                np.median(trans[moving] / motion[moving])),
+            moving_rot_err_median=float(np.median(rot[moving])))
+
     def compute_metrics(self, results: List[dict]) -> Dict[str, float]:
         """Means and medians over all stored frames."""
         metrics = self._summary([r['pred'] for r in results], 'pred')
@@ -190,6 +223,7 @@ class DfMPoseMetric(BaseMetric):
         metrics['trans_err_ratio'] = metrics['trans_err_mean'] / \
             metrics['motion_trans_mean'] if metrics['motion_trans_mean'] > 0 \
             else float('nan')
+        metrics.update(self._moving(results))
         fallback = [r['fallback'] for r in results]
         if any(n is not None for n in fallback):
             metrics['num_fallback_frames'] = int(

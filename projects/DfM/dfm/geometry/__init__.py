@@ -3,6 +3,7 @@ from .box_frames import (BEV2CAM, MIN_CORNER_DEPTH, bev_boxes_to_cam,
 from .depth_bins import DepthBins, depth_bin_centers
 from .depth_map import lidar_depth_map, points_to_depth_map
 from .direct_alignment import refine_cur2prev_photometric
+from .epipolar_pose import epipolar_inliers, estimate_cur2prev_epipolar
 from .geometric_pose import estimate_cur2prev_geometric
 from .image_transform import (MIRROR_X, crop_matrix, flip_matrix,
                               lift_pixel_matrix, resize_matrix)
@@ -28,7 +29,8 @@ __all__ = [
     'MIN_CORNER_DEPTH', 'MIRROR_X', 'PoseEstimationError',
     'axis_angle_to_matrix', 'bev_boxes_to_cam', 'boxes_3d_to_2d',
     'cam_boxes_to_bev', 'check_box_pair', 'check_cam2img', 'check_rigid',
-    'crop_matrix', 'depth_bin_centers', 'estimate_cur2prev_geometric',
+    'crop_matrix', 'depth_bin_centers', 'epipolar_inliers',
+    'estimate_cur2prev_epipolar', 'estimate_cur2prev_geometric',
     'estimate_cur2prev_pnp', 'euler_to_matrix', 'flip_matrix',
     'gray_feature_map', 'grid_to_pixels', 'lidar_depth_map',
     'lift_pixel_matrix', 'matrix_to_euler', 'matrix_to_quaternion',

@@ -69,6 +69,54 @@ def _mutual_ratio_matches(desc_cur: np.ndarray, desc_prev: np.ndarray,
     return torch.stack([cur_idx[keep], idx[keep, 0]], dim=1).numpy()
 
 
+def check_pair_inputs(img_cur: np.ndarray, img_prev: np.ndarray,
+                      depth_map_cur: np.ndarray, cam2img: ArrayLike,
+                      cam2img_prev: Optional[ArrayLike]) -> Tuple:
+    """The checked inputs of a feature-based pose estimate: the gray uint8
+    images, the float64 depth map of the current image's size and the two
+    float64 ``(4, 4)`` projections (``cam2img_prev`` defaults to
+    ``cam2img``); one-line ``ValueError``s naming the bad argument."""
+    gray_cur = _to_gray_uint8(img_cur, 'img_cur')
+    gray_prev = _to_gray_uint8(img_prev, 'img_prev')
+    depth_map_cur = np.asarray(depth_map_cur, dtype=np.float64)
+    if depth_map_cur.shape != gray_cur.shape:
+        raise ValueError(f'depth_map_cur: expected the current image size '
+                         f'{gray_cur.shape}, got {depth_map_cur.shape}')
+    if not np.isfinite(depth_map_cur).all():
+        raise ValueError('depth_map_cur: contains non-finite values')
+    cam2img = _as_float64(cam2img, 'cam2img', (4, 4))
+    cam2img_prev = cam2img if cam2img_prev is None else _as_float64(
+        cam2img_prev, 'cam2img_prev', (4, 4))
+    check_cam2img(torch.from_numpy(cam2img), 'cam2img')
+    return gray_cur, gray_prev, depth_map_cur, cam2img, cam2img_prev
+
+
+def sift_matches(gray_cur: np.ndarray, gray_prev: np.ndarray,
+                 num_features: int,
+                 ratio: float) -> Tuple[np.ndarray, np.ndarray, Dict]:
+    """SIFT keypoints of two gray uint8 images matched by
+    :func:`_mutual_ratio_matches`.
+
+    Returns:
+        tuple: matched pixels ``uv_cur`` and ``uv_prev`` ``(M, 2)`` float64
+        and an info dict: ``num_keypoints`` (cur, prev), ``num_matches``.
+    """
+    sift = cv2.SIFT_create(nfeatures=num_features)
+    kp_cur, desc_cur = sift.detectAndCompute(gray_cur, None)
+    kp_prev, desc_prev = sift.detectAndCompute(gray_prev, None)
+    pairs = (
+        _mutual_ratio_matches(desc_cur, desc_prev, ratio)
+        if desc_cur is not None and desc_prev is not None else np.zeros(
+            (0, 2), dtype=np.int64))
+    uv_cur = np.asarray(
+        cv2.KeyPoint_convert(kp_cur), dtype=np.float64).reshape(-1, 2)
+    uv_prev = np.asarray(
+        cv2.KeyPoint_convert(kp_prev), dtype=np.float64).reshape(-1, 2)
+    info = dict(
+        num_keypoints=(len(kp_cur), len(kp_prev)), num_matches=len(pairs))
+    return uv_cur[pairs[:, 0]], uv_prev[pairs[:, 1]], info
+
+
 def _depth_at(depth_map: np.ndarray, uv: np.ndarray, radius: int,
               max_rel_range: float) -> np.ndarray:
     """Median depth of the valid pixels in the ``(2r+1)^2`` window around
@@ -161,43 +209,23 @@ def estimate_cur2prev_pnp(img_cur: np.ndarray,
             or RANSAC inliers (a ``ValueError``).
         ValueError: malformed images, depth map or projections.
     """
-    gray_cur = _to_gray_uint8(img_cur, 'img_cur')
-    gray_prev = _to_gray_uint8(img_prev, 'img_prev')
-    depth_map_cur = np.asarray(depth_map_cur, dtype=np.float64)
-    if depth_map_cur.shape != gray_cur.shape:
-        raise ValueError(f'depth_map_cur: expected the current image size '
-                         f'{gray_cur.shape}, got {depth_map_cur.shape}')
-    if not np.isfinite(depth_map_cur).all():
-        raise ValueError('depth_map_cur: contains non-finite values')
-    cam2img = _as_float64(cam2img, 'cam2img', (4, 4))
-    cam2img_prev = cam2img if cam2img_prev is None else _as_float64(
-        cam2img_prev, 'cam2img_prev', (4, 4))
-    check_cam2img(torch.from_numpy(cam2img), 'cam2img')
+    gray_cur, gray_prev, depth_map_cur, cam2img, cam2img_prev = \
+        check_pair_inputs(img_cur, img_prev, depth_map_cur, cam2img,
+                          cam2img_prev)
     mat_k_prev, offset_prev = _pinhole(cam2img_prev, 'cam2img_prev')
     if min_inliers < 6:
         raise ValueError(f'min_inliers must be >= 6, got {min_inliers}')
 
-    sift = cv2.SIFT_create(nfeatures=num_features)
-    kp_cur, desc_cur = sift.detectAndCompute(gray_cur, None)
-    kp_prev, desc_prev = sift.detectAndCompute(gray_prev, None)
-    info = dict(num_keypoints=(len(kp_cur), len(kp_prev)))
-    pairs = (
-        _mutual_ratio_matches(desc_cur, desc_prev, ratio)
-        if desc_cur is not None and desc_prev is not None else np.zeros(
-            (0, 2), dtype=np.int64))
-    info['num_matches'] = len(pairs)
-    uv_cur = np.asarray(
-        cv2.KeyPoint_convert(kp_cur), dtype=np.float64).reshape(-1, 2)
-    uv_prev = np.asarray(
-        cv2.KeyPoint_convert(kp_prev), dtype=np.float64).reshape(-1, 2)
-    uv_cur, uv_prev = uv_cur[pairs[:, 0]], uv_prev[pairs[:, 1]]
+    uv_cur, uv_prev, info = sift_matches(gray_cur, gray_prev, num_features,
+                                         ratio)
     depth = _depth_at(depth_map_cur, uv_cur, depth_radius, depth_max_rel_range)
     backed = depth > 0
     uv_cur, uv_prev, depth = uv_cur[backed], uv_prev[backed], depth[backed]
     info['num_depth_matches'] = len(depth)
     if len(depth) < min_inliers:
         raise PoseEstimationError(
-            f'only {len(depth)} LiDAR-backed matches ({len(pairs)} image '
+            f'only {len(depth)} LiDAR-backed matches '
+            f'({info["num_matches"]} image '
             f'matches, keypoints {info["num_keypoints"]}); need at least '
             f'min_inliers={min_inliers}')
     points = unproject_pixels(

@@ -236,9 +236,38 @@ class DfMDepthHead(BaseModule):
         with autocast_disabled(coarse_logits.device):
             depth = self.expected_depth(
                 self.fine_logits(at_least_float32(coarse_logits), img_size))
+        return self._to_image_grid(depth, img_size)
+
+    def predict_depth_and_spread(
+            self, coarse_logits: Tensor,
+            img_size: Sequence[int]) -> Tuple[Tensor, Tensor]:
+        """:meth:`predict_depth_map` and the standard deviation of the fine
+        distribution (how sure the network is of that depth), both at
+        image resolution.
+
+        Args:
+            coarse_logits: ``(B, D_c, h, w)``.
+            img_size: ``(H, W)``.
+
+        Returns:
+            tuple: ``(B, H, W)`` expected depth and ``(B, H, W)`` standard
+            deviation, metres.
+        """
+        with autocast_disabled(coarse_logits.device):
+            prob = self.fine_logits(at_least_float32(coarse_logits),
+                                    img_size).softmax(dim=1)
+            centers = self.bin_centers.to(prob.dtype)
+            depth = torch.einsum('bdhw,d->bhw', prob, centers)
+            second = torch.einsum('bdhw,d->bhw', prob, centers.square())
+            spread = (second - depth.square()).clamp_min(0).sqrt()
+        return (self._to_image_grid(depth, img_size),
+                self._to_image_grid(spread, img_size))
+
+    def _to_image_grid(self, value: Tensor, img_size: Sequence[int]) -> Tensor:
+        """``(B, H_o, W_o)`` at the output stride -> ``(B, H, W)``."""
         img_h, img_w = int(img_size[0]), int(img_size[1])
         return resample_feature_map(
-            depth.unsqueeze(1), (img_h, img_w), self.out_stride, 1).squeeze(1)
+            value.unsqueeze(1), (img_h, img_w), self.out_stride, 1).squeeze(1)
 
     def loss(self, coarse_logits: Tensor, batch_data_samples: Sequence,
              img_hw: Tuple[int, int]) -> Dict[str, Tensor]:

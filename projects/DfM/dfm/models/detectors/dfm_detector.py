@@ -172,7 +172,7 @@ class DfMDetector(Base3DDetector):
         if source == 'geometric':
             pose, geometry = self.geometric_pose.predict(
                 frames, self.match_key, geometry, batch_inputs_dict['imgs'],
-                partial(self._depth_map, img_hw=img_hw),
+                partial(self._depth_and_spread, img_hw=img_hw),
                 (self.data_preprocessor.mean, self.data_preprocessor.std),
                 batch_data_samples)
         p_mono, p_stereo = self.aggregation(
@@ -247,13 +247,14 @@ class DfMDetector(Base3DDetector):
             stereo_in = (cur, warped)
         return cur, stereo_in
 
-    def _depth_map(self, frames: Dict[str, Tensor], geometry: BatchGeometry,
-                   img_hw: tuple) -> Tensor:
-        """``(B, H, W)`` depth map of the network up to the depth head (the
-        geometric pose's pass 1)."""
+    def _depth_and_spread(self, frames: Dict[str,
+                                             Tensor], geometry: BatchGeometry,
+                          img_hw: tuple) -> Tuple[Tensor, Tensor]:
+        """``(B, H, W)`` depth map of the network up to the depth head and
+        the spread of its distribution (the geometric pose's pass 1)."""
         p_fuse, _ = self.fusion(*self.aggregation(
             *self._aggregation_inputs(frames, geometry)))
-        return self.depth_head.predict_depth_map(
+        return self.depth_head.predict_depth_and_spread(
             self.depth_head(p_fuse), img_hw)
 
     def _lift(self, sem: Tensor, depth_logits: Tensor, depth_prob: Tensor,

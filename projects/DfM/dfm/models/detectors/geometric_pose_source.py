@@ -9,11 +9,14 @@ backbone and neck run once, on every frame):
 1. the static fallback (every preceding frame's features replaced by the
    current one's, the identity motion: what the model sees for a sample
    with no preceding frame) through the cost volume, the 3D aggregation and
-   the depth head gives the current depth without motion evidence;
-2. per preceding frame, SIFT + PnP + direct alignment on the two images
-   (the data preprocessor's normalization undone, cropped to the un-padded
-   image) with that depth gives ``cur2prev``; the detector then warps with
-   it (every frame, as a pose-free model does) for the full network.
+   the depth head gives the current depth without motion evidence, and
+   the spread of its distribution: pixels where the network is unsure
+   (spread >= ``max_depth_rel_std`` of the depth) are left out;
+2. per preceding frame, SIFT matches + the epipolar estimate (or PnP) +
+   direct alignment on the two images (the data preprocessor's
+   normalization undone, cropped to the un-padded image) with that depth
+   gives ``cur2prev``; the detector then warps with it (every frame, as a
+   pose-free model does) for the full network.
 
 Pass 1 costs one more cost volume, aggregation and depth head (not the 2D
 features, the voxels, the BEV network or the anchor head); the estimator
@@ -27,6 +30,7 @@ from mmdet3d.structures.det3d_data_sample import SampleList
 from torch import Tensor
 
 from ...geometry import estimate_cur2prev_geometric
+from ...geometry.geometric_pose import FEATURE_ESTIMATORS
 from ...structures import BatchGeometry
 from ..pose.photometric import denormalize_images
 
@@ -39,8 +43,9 @@ POSE_SOURCES = ('given', 'learned', 'geometric')
 #: 68 with 15 %)
 PNP_CFG = dict(depth_max_rel_range=0.15)
 _NAME = 'DfMDetector'
-#: ``(frames, geometry) -> (B, H, W)`` depth map of the network
-DepthFn = Callable[[Dict[str, Tensor], BatchGeometry], Tensor]
+#: ``(frames, geometry) -> (B, H, W)`` depth map of the network and the
+#: ``(B, H, W)`` spread (standard deviation) of its distribution
+DepthFn = Callable[[Dict[str, Tensor], BatchGeometry], Tuple[Tensor, Tensor]]
 
 
 def resolve_pose_source(pose_source: Optional[str], mode: str,
@@ -182,20 +187,47 @@ class GeometricPoseSource:
             refine it as a second start of the direct alignment (the
             estimator's ``init_cur2prev``; the lower photometric cost
             wins). Defaults to False: the pose from the images alone.
-        pnp_cfg (dict, optional): Keyword arguments of
-            :func:`~dfm.geometry.estimate_cur2prev_pnp`. Defaults to
-            :data:`PNP_CFG`.
+        features (str): The estimator's ``features``: ``'epipolar'`` (the
+            rotation from every match, the length from the trusted depth)
+            or ``'pnp'``. Defaults to ``'epipolar'``: on the released
+            model's depth PnP's matches gather on far, textured surfaces
+            whose depth the network gets wrong (README, "Geometric pose
+            from the model's depth").
+        features_cfg (dict, optional): Keyword arguments of that estimator.
+            Defaults to :data:`PNP_CFG` for ``'pnp'``, none for
+            ``'epipolar'``.
+        max_depth_rel_std (float, optional): Only pixels whose depth
+            distribution has a standard deviation below this fraction of
+            its expected depth are used (the depth where the network is
+            sure of it); None uses every pixel. Defaults to 0.2.
         refine_cfg (dict, optional): Keyword arguments of
             :func:`~dfm.geometry.refine_cur2prev_photometric`.
+        refine_min_inlier_ratio (float): The estimator's check of a
+            refined pose against the feature matches; 0 accepts every
+            refinement. Defaults to 0.95.
     """
 
     def __init__(self,
                  refine_given: bool = False,
-                 pnp_cfg: Optional[dict] = None,
-                 refine_cfg: Optional[dict] = None) -> None:
+                 features: str = 'epipolar',
+                 features_cfg: Optional[dict] = None,
+                 max_depth_rel_std: Optional[float] = 0.2,
+                 refine_cfg: Optional[dict] = None,
+                 refine_min_inlier_ratio: float = 0.95) -> None:
+        if features not in FEATURE_ESTIMATORS:
+            raise ValueError(f'{_NAME}: geometric_pose.features must be one '
+                             f'of {tuple(FEATURE_ESTIMATORS)}, got '
+                             f'{features!r}')
+        if max_depth_rel_std is not None and not max_depth_rel_std > 0:
+            raise ValueError(f'{_NAME}: geometric_pose.max_depth_rel_std must '
+                             f'be > 0 or None, got {max_depth_rel_std!r}')
         self.refine_given = bool(refine_given)
-        self.pnp_cfg = dict(PNP_CFG) if pnp_cfg is None else pnp_cfg
+        self.features = features
+        self.features_cfg = (dict(PNP_CFG) if features == 'pnp' else
+                             {}) if features_cfg is None else features_cfg
+        self.max_depth_rel_std = max_depth_rel_std
         self.refine_cfg = refine_cfg
+        self.refine_min_inlier_ratio = float(refine_min_inlier_ratio)
 
     def predict(self, frames: Dict[str, Tensor], match_key: str,
                 geometry: BatchGeometry, imgs: Tensor, static_depth: DepthFn,
@@ -223,7 +255,11 @@ class GeometricPoseSource:
             frame warped).
         """
         with torch.no_grad():
-            depth = static_depth(*static_fallback(frames, match_key, geometry))
+            depth, spread = static_depth(
+                *static_fallback(frames, match_key, geometry))
+        if self.max_depth_rel_std is not None:
+            depth = torch.where(spread < self.max_depth_rel_std * depth, depth,
+                                torch.zeros_like(depth))
         uint8 = _to_uint8(imgs[:, :geometry.num_prev + 1], normalization)
         cur2prev, sources = self._estimate(uint8.cpu().numpy(),
                                            depth.double().cpu().numpy(),
@@ -272,7 +308,9 @@ class GeometricPoseSource:
                     _shifted(cam2img[i, j + 1], top, left),
                     init_cur2prev=init,
                     on_failure='identity',
-                    pnp_cfg=self.pnp_cfg,
-                    refine_cfg=self.refine_cfg)
+                    features=self.features,
+                    features_cfg=self.features_cfg,
+                    refine_cfg=self.refine_cfg,
+                    refine_min_inlier_ratio=self.refine_min_inlier_ratio)
                 sources[-1].append(info['source'])
         return out, sources
