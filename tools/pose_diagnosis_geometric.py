@@ -34,8 +34,9 @@ from pose_diagnosis_data import CHECKPOINT, RELEASE_CONFIG, errors
 
 from dfm.apis.checkpoint import build_inference_model
 from dfm.geometry import estimate_cur2prev_geometric
-from dfm.models.detectors.geometric_pose_source import (PNP_CFG, _shifted,
-                                                        _to_uint8,
+from dfm.models.detectors.geometric_pose_source import (_shifted, _to_uint8,
+                                                        confident_depth,
+                                                        default_features_cfg,
                                                         image_region,
                                                         static_fallback)
 
@@ -54,9 +55,12 @@ VARIANTS = {
 }
 
 
-def pass_one_inputs(data_root: str, count: int) -> List[dict]:
+def pass_one_inputs(data_root: str, count: int,
+                    max_rel_std: float) -> List[dict]:
     """Per moving-camera val sample: the cropped uint8 pair, the pass-1
-    depth and spread, the shifted projections and the exact pose."""
+    depth at every pixel and at the confident ones
+    (:func:`confident_depth`, as ``GeometricPoseSource`` masks it), the
+    shifted projections and the exact pose."""
     from mmdet3d.registry import DATASETS
     from mmdet3d.utils import register_all_modules
     register_all_modules()
@@ -83,6 +87,7 @@ def pass_one_inputs(data_root: str, count: int) -> List[dict]:
             depth, spread = model._depth_and_spread(
                 *static_fallback(frames, model.match_key, geometry),
                 tuple(imgs.shape[-2:]))
+            confident = confident_depth(depth, spread, max_rel_std)
         top, left, bottom, right = image_region(
             data['data_samples'][0].metainfo, depth.shape[1:])
         crop = (slice(top, bottom), slice(left, right))
@@ -95,14 +100,14 @@ def pass_one_inputs(data_root: str, count: int) -> List[dict]:
                 img_cur=np.ascontiguousarray(uint8[0].numpy()[crop]),
                 img_prev=np.ascontiguousarray(uint8[1].numpy()[crop]),
                 depth=depth[0].double().numpy()[crop],
-                spread=spread[0].double().numpy()[crop],
+                depth_confident=confident[0].double().numpy()[crop],
                 cam2img=_shifted(cam2img[0], top, left),
                 cam2img_prev=_shifted(cam2img[1], top, left),
                 exact=exact))
     return out
 
 
-def _unconfident_inlier_share(pair: dict, max_rel_std: float) -> float:
+def _unconfident_inlier_share(pair: dict) -> float:
     """Share of PnP's inliers (every pixel's depth) on unconfident pixels;
     nan when PnP fails."""
     pose, info = estimate_cur2prev_geometric(
@@ -113,7 +118,7 @@ def _unconfident_inlier_share(pair: dict, max_rel_std: float) -> float:
         pair['cam2img_prev'],
         refine=False,
         on_failure='identity',
-        features_cfg=PNP_CFG)
+        features_cfg=default_features_cfg('pnp'))
     if info['features'] is None:
         return float('nan')
     uv = info['features']['uv_cur'][info['features']['inliers']]
@@ -121,29 +126,23 @@ def _unconfident_inlier_share(pair: dict, max_rel_std: float) -> float:
         np.clip(
             np.round(uv[:, i]).astype(int), 0, pair['depth'].shape[1 - i] - 1)
         for i in (0, 1))
-    unsure = pair['spread'][rows,
-                            cols] >= max_rel_std * pair['depth'][rows, cols]
-    return float(unsure.mean())
+    return float((pair['depth_confident'][rows, cols] == 0).mean())
 
 
-def variant_rows(pairs: List[dict], max_rel_std: float) -> Dict[str, dict]:
+def variant_rows(pairs: List[dict]) -> Dict[str, dict]:
     rows = {}
     for name, var in VARIANTS.items():
         rel, rot, fallback = [], [], 0
         for pair in pairs:
-            depth = pair['depth']
-            if var['confident']:
-                depth = np.where(pair['spread'] < max_rel_std * depth, depth,
-                                 0.)
             pose, info = estimate_cur2prev_geometric(
                 pair['img_cur'],
                 pair['img_prev'],
-                depth,
+                pair['depth_confident' if var['confident'] else 'depth'],
                 pair['cam2img'],
                 pair['cam2img_prev'],
                 on_failure='identity',
                 features=var['features'],
-                features_cfg=PNP_CFG if var['features'] == 'pnp' else None,
+                features_cfg=default_features_cfg(var['features']),
                 refine_min_inlier_ratio=var['ratio'])
             r_err, t_err = errors(pose, pair['exact'])
             rel.append(t_err / np.linalg.norm(pair['exact'][:3, 3]))
@@ -159,17 +158,16 @@ def variant_rows(pairs: List[dict], max_rel_std: float) -> Dict[str, dict]:
 
 def geometric(args) -> dict:
     MMLogger.get_current_instance().setLevel(logging.ERROR)
-    pairs = pass_one_inputs(args.data_root, args.geometric_samples)
-    share = [
-        _unconfident_inlier_share(p, args.max_depth_rel_std) for p in pairs
-    ]
+    pairs = pass_one_inputs(args.data_root, args.geometric_samples,
+                            args.max_depth_rel_std)
+    share = [_unconfident_inlier_share(p) for p in pairs]
     return dict(
         frames=len(pairs),
         max_depth_rel_std=args.max_depth_rel_std,
         motion_median_m=float(
             np.median([np.linalg.norm(p['exact'][:3, 3]) for p in pairs])),
         pnp_unconfident_inlier_share=float(np.nanmedian(share)),
-        variants=variant_rows(pairs, args.max_depth_rel_std))
+        variants=variant_rows(pairs))
 
 
 def print_geometric(out: dict) -> None:

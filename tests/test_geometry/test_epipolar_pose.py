@@ -10,27 +10,11 @@ from dfm.geometry import (PoseEstimationError, epipolar_inliers,
                           estimate_cur2prev_geometric, rigid_inverse,
                           rotation_angle_deg)
 from dfm.geometry.epipolar_pose import _scale, sampson_px
-from dfm.synthetic import SyntheticConfig, generate_sample
 
 
 def _errors(pose, ref):
     return (float(rotation_angle_deg(rigid_inverse(ref) @ pose)),
             float(np.linalg.norm(pose[:3, 3] - ref[:3, 3])))
-
-
-@pytest.fixture(scope='module')
-def synthetic_pair():
-    """The moving-camera synthetic val pair of ``test_geometric_pose.py``
-    (seed 99, scale 0.5, the farthest preceding frame)."""
-    sample = generate_sample(
-        99, 'val', 0, SyntheticConfig(image_scale=0.5, max_object_depth=25))
-    return dict(
-        img_cur=sample.renders[0].image,
-        img_prev=sample.renders[3].image,
-        depth=sample.renders[0].depth,
-        cam2img=np.asarray(sample.scene.calib.cam2img, dtype=np.float64),
-        cur2prev=rigid_inverse(sample.scene.frame_pose(3))
-        @ sample.scene.frame_pose(0))
 
 
 def test_sampson_distance_of_a_vertical_offset_in_a_rectified_pair():

@@ -9,29 +9,11 @@ from dfm.datasets.transforms.pose_noise import random_rigid_error
 from dfm.geometry import (PoseEstimationError, estimate_cur2prev_geometric,
                           lidar_depth_map, refine_cur2prev_photometric,
                           rigid_inverse, rotation_angle_deg)
-from dfm.synthetic import SyntheticConfig, generate_sample
 
 
 def _errors(pose, ref):
     return (float(rotation_angle_deg(rigid_inverse(ref) @ pose)),
             float(np.linalg.norm(pose[:3, 3] - ref[:3, 3])))
-
-
-@pytest.fixture(scope='module')
-def synthetic_pair():
-    """A moving-camera synthetic val pair at the released data's scale with
-    its exact depth and pose (the farthest preceding frame: ~3.6 deg / 2.2 m
-    of motion)."""
-    sample = generate_sample(
-        99, 'val', 0, SyntheticConfig(image_scale=0.5, max_object_depth=25))
-    assert not sample.scene.static_camera and sample.num_prev == 3
-    return dict(
-        img_cur=sample.renders[0].image,
-        img_prev=sample.renders[3].image,
-        depth=sample.renders[0].depth,
-        cam2img=np.asarray(sample.scene.calib.cam2img, dtype=np.float64),
-        cur2prev=rigid_inverse(sample.scene.frame_pose(3))
-        @ sample.scene.frame_pose(0))
 
 
 def test_recovers_the_exact_synthetic_pose(synthetic_pair):

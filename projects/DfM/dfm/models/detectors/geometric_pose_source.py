@@ -43,6 +43,24 @@ POSE_SOURCES = ('given', 'learned', 'geometric')
 #: 68 with 15 %)
 PNP_CFG = dict(depth_max_rel_range=0.15)
 _NAME = 'DfMDetector'
+
+
+def default_features_cfg(features: str) -> dict:
+    """The estimator keywords of ``features`` when none are given:
+    :data:`PNP_CFG` for ``'pnp'``, none for ``'epipolar'``."""
+    return dict(PNP_CFG) if features == 'pnp' else {}
+
+
+def confident_depth(depth: Tensor, spread: Tensor,
+                    max_rel_std: Optional[float]) -> Tensor:
+    """``depth`` where its ``spread`` is below ``max_rel_std`` of it, else
+    0 (no depth); every pixel with ``max_rel_std=None``."""
+    if max_rel_std is None:
+        return depth
+    return torch.where(spread < max_rel_std * depth, depth,
+                       torch.zeros_like(depth))
+
+
 #: ``(frames, geometry) -> (B, H, W)`` depth map of the network and the
 #: ``(B, H, W)`` spread (standard deviation) of its distribution
 DepthFn = Callable[[Dict[str, Tensor], BatchGeometry], Tuple[Tensor, Tensor]]
@@ -223,8 +241,8 @@ class GeometricPoseSource:
                              f'be > 0 or None, got {max_depth_rel_std!r}')
         self.refine_given = bool(refine_given)
         self.features = features
-        self.features_cfg = (dict(PNP_CFG) if features == 'pnp' else
-                             {}) if features_cfg is None else features_cfg
+        self.features_cfg = default_features_cfg(
+            features) if features_cfg is None else features_cfg
         self.max_depth_rel_std = max_depth_rel_std
         self.refine_cfg = refine_cfg
         self.refine_min_inlier_ratio = float(refine_min_inlier_ratio)
@@ -241,7 +259,7 @@ class GeometricPoseSource:
             geometry (BatchGeometry): The batch's geometry.
             imgs (Tensor): ``(B, N+1, 3, H, W)`` normalized input images.
             static_depth (Callable): ``(frames, geometry) -> (B, H, W)``
-                depth map of the network (pass 1).
+                depth map of the network and its spread (pass 1).
             normalization (tuple[Tensor, Tensor]): The data preprocessor's
                 ``(mean, std)``.
             samples (list[Det3DDataSample]): The batch's samples (their
@@ -257,9 +275,7 @@ class GeometricPoseSource:
         with torch.no_grad():
             depth, spread = static_depth(
                 *static_fallback(frames, match_key, geometry))
-        if self.max_depth_rel_std is not None:
-            depth = torch.where(spread < self.max_depth_rel_std * depth, depth,
-                                torch.zeros_like(depth))
+        depth = confident_depth(depth, spread, self.max_depth_rel_std)
         uint8 = _to_uint8(imgs[:, :geometry.num_prev + 1], normalization)
         cur2prev, sources = self._estimate(uint8.cpu().numpy(),
                                            depth.double().cpu().numpy(),
